@@ -1,0 +1,191 @@
+"""Import a road network (OSM or SUMO) into a routable passenger network.
+
+Every path ends the same way: the largest strongly connected passenger
+component is kept (netconvert drops the rest), and ``network.net.xml.gz``,
+``network.json`` and ``network.png`` are written atomically into the output
+folder.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.sparse.csgraph import connected_components
+
+from cosim._io import atomic_path, write_json_atomic
+from cosim.errors import NetworkError
+from cosim.graph import LinkGraph, load_link_graph
+from cosim.network.netconvert import OSM_OPTIONS, osm_type_files, run_netconvert
+
+OSM_SUFFIXES = (".osm", ".osm.xml", ".osm.gz", ".osm.xml.gz")
+SUMO_SUFFIXES = (".net.xml", ".net.xml.gz")
+NET_NAME = "network.net.xml.gz"
+
+# Removing the minor components can strand a few links whose only way out
+# ran through them, so the component step repeats until nothing changes.
+_MAX_PRUNE_ROUNDS = 5
+
+
+def input_kind(path: Path) -> str:
+    """'osm' or 'sumo' from the file name; anything else is a NetworkError."""
+    name = path.name.lower()
+    if name.endswith(OSM_SUFFIXES):
+        return "osm"
+    if name.endswith(SUMO_SUFFIXES):
+        return "sumo"
+    accepted = ", ".join(OSM_SUFFIXES + SUMO_SUFFIXES)
+    raise NetworkError(f"{path}: unknown network file type (accepted: {accepted})")
+
+
+def import_network(
+    input_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
+) -> dict[str, Any]:
+    """Import an OSM or SUMO network file into `out_dir`; returns network.json's content."""
+    started = time.perf_counter()
+    source = Path(input_path)
+    kind = input_kind(source)
+    _check_readable(source)
+    with tempfile.TemporaryDirectory(prefix="cosim-net-") as tmp:
+        if kind == "osm":
+            raw = Path(tmp) / "raw.net.xml.gz"
+            type_files = ",".join(str(p) for p in osm_type_files())
+            run_netconvert(
+                [
+                    "--osm-files",
+                    str(source),
+                    "--type-files",
+                    type_files,
+                    *OSM_OPTIONS,
+                    "--output-file",
+                    str(raw),
+                ],
+                input_name=str(source),
+            )
+        else:
+            raw = source
+        return finish_network(raw, out_dir, source=source, work_dir=Path(tmp), started=started)
+
+
+def build_from_plain(
+    nodes_path: Path,
+    edges_path: Path,
+    out_dir: str | os.PathLike[str],
+    *,
+    extra_options: list[str] | None = None,
+) -> dict[str, Any]:
+    """Build SUMO plain XML (nodes, edges) with netconvert, then finish it as an import."""
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="cosim-net-") as tmp:
+        raw = Path(tmp) / "raw.net.xml.gz"
+        run_netconvert(
+            [
+                "--node-files",
+                str(nodes_path),
+                "--edge-files",
+                str(edges_path),
+                *(extra_options or []),
+                "--output-file",
+                str(raw),
+            ],
+            input_name=str(edges_path),
+        )
+        return finish_network(raw, out_dir, source=edges_path, work_dir=Path(tmp), started=started)
+
+
+def finish_network(
+    raw_net: Path,
+    out_dir: str | os.PathLike[str],
+    *,
+    source: Path,
+    work_dir: Path,
+    started: float,
+) -> dict[str, Any]:
+    """Keep the largest strongly connected component of `raw_net` and write the outputs."""
+    graph = load_link_graph(raw_net)
+    if graph.n_links == 0:
+        raise NetworkError(f"{source}: no drivable passenger roads")
+    n_raw_links = graph.n_links
+    current = raw_net
+    for round_no in range(_MAX_PRUNE_ROUNDS):
+        keep = largest_component(graph)
+        pruned = work_dir / f"pruned{round_no}.net.xml.gz"
+        keep_file = work_dir / f"keep{round_no}.txt"
+        keep_file.write_text("\n".join(graph.link_ids[i] for i in keep) + "\n")
+        # Edges that carry no passenger lane at all are dropped with the rest.
+        run_netconvert(
+            [
+                "--sumo-net-file",
+                str(current),
+                "--keep-edges.input-file",
+                str(keep_file),
+                "--output-file",
+                str(pruned),
+            ],
+            input_name=str(source),
+        )
+        current = pruned
+        graph = load_link_graph(current)
+        if largest_component(graph).size == graph.n_links:
+            break
+    else:
+        raise NetworkError(f"{source}: the largest strongly connected component did not settle")
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / NET_NAME) as tmp_net:
+        shutil.copyfile(current, tmp_net)
+    graph = load_link_graph(out / NET_NAME)
+    summary = network_summary(graph, source=source, raw_links=n_raw_links)
+    summary["import_seconds"] = round(time.perf_counter() - started, 2)
+    write_json_atomic(out / "network.json", summary)
+
+    from cosim.plots import plot_network  # matplotlib only when a map is drawn
+
+    with atomic_path(out / "network.png") as tmp_png:
+        fig, _ = plot_network(graph, title=f"{source.name}: {graph.n_links} links")
+        fig.savefig(tmp_png, format="png", dpi=150, bbox_inches="tight")
+    return summary
+
+
+def largest_component(graph: LinkGraph) -> np.ndarray:
+    """Indices of the links in the largest strongly connected component."""
+    weights = np.ones(graph.n_arcs)
+    n_comp, labels = connected_components(graph.csr(weights), directed=True, connection="strong")
+    sizes = np.bincount(labels, minlength=n_comp)
+    return np.flatnonzero(labels == int(np.argmax(sizes)))
+
+
+def network_summary(graph: LinkGraph, *, source: Path, raw_links: int) -> dict[str, Any]:
+    """The keys of network.json (DESIGN.md section 2) for an imported graph."""
+    summary: dict[str, Any] = {
+        "source": str(source),
+        "n_edges": graph.n_edges,
+        "n_junctions": graph.n_junctions,
+        "n_links": graph.n_links,
+        "n_movements": graph.n_arcs,
+        "bbox": [round(v, 2) for v in graph.conv_boundary],
+        "lanes_total": int(graph.lanes.sum()),
+        "largest_scc_fraction": round(graph.n_links / raw_links, 4),
+        "links_before_component_step": raw_links,
+        "length_km": round(float(graph.length_m.sum()) / 1000.0, 2),
+    }
+    if graph.orig_boundary is not None and graph.proj_parameter != "!":
+        summary["bbox_lonlat"] = list(graph.orig_boundary)
+    return summary
+
+
+def _check_readable(path: Path) -> None:
+    if not path.exists():
+        raise NetworkError(f"{path}: no such file")
+    if not path.is_file():
+        raise NetworkError(f"{path}: not a file")
+    if not os.access(path, os.R_OK):
+        raise NetworkError(f"{path}: permission denied")
+    if path.stat().st_size == 0:
+        raise NetworkError(f"{path}: file is empty")

@@ -1,0 +1,168 @@
+"""Travel-time oracle: shortest paths on the link graph with scipy's Dijkstra.
+
+Distances follow `cosim.graph`: from the downstream end of the source link to
+the downstream end of the target link, zero from a link to itself. The arc
+weights live in one CSR matrix (and its transpose for reverse searches) whose
+data arrays are overwritten in place by `set_speeds`, so the co-simulation can
+swap in SUMO's current speeds every epoch without rebuilding anything.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.csgraph import dijkstra
+from tqdm import tqdm
+
+from cosim.graph import FloatArray, LinkGraph
+
+Weighting = Literal["travel_time", "capacity"]
+
+
+class TravelTimeOracle:
+    """Shortest-path costs on a LinkGraph under the current link speeds.
+
+    Parameters
+    ----------
+    graph : LinkGraph
+    weighting : "travel_time" (seconds, for dispatch) or "capacity" (paper
+        eq. 5, seconds per lane, for the partition).
+    speeds_mps : per-link speeds; default the speed limits.
+    """
+
+    def __init__(
+        self,
+        graph: LinkGraph,
+        *,
+        weighting: Weighting = "travel_time",
+        speeds_mps: ArrayLike | None = None,
+    ) -> None:
+        if weighting not in ("travel_time", "capacity"):
+            raise ValueError(f"unknown weighting {weighting!r}")
+        self.graph = graph
+        self.weighting: Weighting = weighting
+        n = graph.n_links
+        heads = graph.indices
+        # Stable sort by head keeps each transposed row sorted by tail.
+        self._to_reverse = np.argsort(heads, kind="stable")
+        reverse_indptr = np.concatenate([[0], np.cumsum(np.bincount(heads, minlength=n))])
+        data = np.zeros(graph.n_arcs, dtype=np.float64)
+        self._forward = sp.csr_matrix((data, heads, graph.indptr), shape=(n, n))
+        self._reverse = sp.csr_matrix(
+            (data.copy(), graph.tails[self._to_reverse], reverse_indptr), shape=(n, n)
+        )
+        self.speeds_mps: FloatArray = graph.speed_limit_mps
+        self.set_speeds(speeds_mps)
+
+    @property
+    def n_links(self) -> int:
+        return self.graph.n_links
+
+    def set_speeds(self, speeds_mps: ArrayLike | None) -> None:
+        """Use `speeds_mps` (one per link, m/s; None = speed limits) from now on."""
+        speeds = None if speeds_mps is None else np.asarray(speeds_mps, dtype=np.float64)
+        if self.weighting == "travel_time":
+            weights = self.graph.travel_time_weights(speeds)
+        else:
+            weights = self.graph.capacity_weights(speeds)
+        self._forward.data[:] = weights
+        self._reverse.data[:] = weights[self._to_reverse]
+        self.speeds_mps = self.graph.speed_limit_mps if speeds is None else speeds.copy()
+
+    def link_time_s(self) -> FloatArray:
+        """Traversal time of every link at the current speeds."""
+        return self.graph.link_time_s(self.speeds_mps)
+
+    def from_links(self, sources: ArrayLike, *, limit_s: float = np.inf) -> FloatArray:
+        """(len(sources), n_links) costs from each source to every link.
+
+        Costs above `limit_s` are not searched and come back as inf.
+        """
+        return self._search(self._forward, sources, limit_s)
+
+    def to_links(self, targets: ArrayLike, *, limit_s: float = np.inf) -> FloatArray:
+        """(len(targets), n_links) costs from every link to each target (reverse search)."""
+        return self._search(self._reverse, targets, limit_s)
+
+    def between(
+        self, sources: ArrayLike, targets: ArrayLike, *, limit_s: float = np.inf
+    ) -> FloatArray:
+        """(len(sources), len(targets)) costs, searching from the smaller side."""
+        src = self._indices(sources)
+        dst = self._indices(targets)
+        if src.size <= dst.size:
+            return self.from_links(src, limit_s=limit_s)[:, dst]
+        return self.to_links(dst, limit_s=limit_s)[:, src].T
+
+    def all_pairs(
+        self,
+        *,
+        chunk_size: int = 256,
+        processes: int | None = 1,
+        dtype: type[np.floating] = np.float32,
+        progress: bool = False,
+    ) -> NDArray[np.floating]:
+        """The full (n_links, n_links) cost matrix, computed in source chunks.
+
+        Each chunk is searched in float64 and stored as `dtype`, so the peak is
+        the result plus one chunk. ``processes`` > 1 (None = all cores) spreads
+        the chunks over a process pool.
+        """
+        n = self.n_links
+        out = np.empty((n, n), dtype=dtype)
+        chunks = [np.arange(lo, min(lo + chunk_size, n)) for lo in range(0, n, chunk_size)]
+        workers = (os.cpu_count() or 1) if processes is None else max(1, processes)
+        bar = tqdm(total=n, desc="shortest paths", unit="link", disable=not progress)
+        with bar:
+            for rows, block in self._chunk_results(chunks, workers, dtype):
+                out[rows] = block.astype(dtype, copy=False)
+                bar.update(rows.size)
+        return out
+
+    def _chunk_results(
+        self, chunks: Sequence[NDArray[np.int64]], workers: int, dtype: type[np.floating]
+    ) -> Iterable[tuple[NDArray[np.int64], NDArray[np.floating]]]:
+        if workers == 1 or len(chunks) == 1:
+            for rows in chunks:
+                yield rows, dijkstra(self._forward, directed=True, indices=rows)
+            return
+        with ProcessPoolExecutor(
+            max_workers=workers, initializer=_init_worker, initargs=(self._forward,)
+        ) as pool:
+            blocks = pool.map(partial(_worker_chunk, dtype=dtype), chunks)
+            yield from zip(chunks, blocks, strict=True)
+
+    def _search(self, matrix: sp.csr_matrix, nodes: ArrayLike, limit_s: float) -> FloatArray:
+        idx = self._indices(nodes)
+        if limit_s < 0:
+            raise ValueError("limit_s must be >= 0")
+        result = dijkstra(matrix, directed=True, indices=idx, limit=limit_s)
+        return np.atleast_2d(result)
+
+    def _indices(self, nodes: ArrayLike) -> NDArray[np.int64]:
+        idx = np.atleast_1d(np.asarray(nodes, dtype=np.int64))
+        if idx.ndim != 1:
+            raise ValueError("link indices must be a 1-D sequence")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n_links):
+            raise IndexError(f"link index out of range 0..{self.n_links - 1}")
+        return idx
+
+
+_WORKER_GRAPH: sp.csr_matrix | None = None
+
+
+def _init_worker(matrix: sp.csr_matrix) -> None:
+    global _WORKER_GRAPH
+    _WORKER_GRAPH = matrix
+
+
+def _worker_chunk(rows: NDArray[np.int64], *, dtype: type[np.floating]) -> NDArray[np.floating]:
+    # Cast before pickling: float32 halves what crosses the process boundary.
+    return dijkstra(_WORKER_GRAPH, directed=True, indices=rows).astype(dtype)

@@ -1,0 +1,125 @@
+"""The travel-time oracle against networkx Dijkstra on random graphs."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cosim.graph import LinkGraph
+from cosim.paths import TravelTimeOracle
+
+
+@st.composite
+def random_graphs(draw: st.DrawFn) -> tuple[LinkGraph, np.ndarray]:
+    n = draw(st.integers(min_value=1, max_value=18))
+    pairs = [(a, b) for a in range(n) for b in range(n) if a != b]
+    arcs = draw(st.lists(st.sampled_from(pairs), max_size=60, unique=True)) if pairs else []
+    lengths = draw(st.lists(st.floats(1.0, 500.0), min_size=n, max_size=n))
+    speeds = draw(st.lists(st.floats(1.0, 30.0), min_size=n, max_size=n))
+    new_speeds = draw(st.lists(st.floats(0.5, 30.0), min_size=n, max_size=n))
+    graph = LinkGraph.from_arcs(
+        np.array(arcs, dtype=np.int64).reshape(-1, 2),
+        length_m=np.array(lengths),
+        speed_limit_mps=np.array(speeds),
+    )
+    return graph, np.array(new_speeds)
+
+
+def _reference(graph: LinkGraph, speeds: np.ndarray | None = None) -> np.ndarray:
+    """All-pairs costs by networkx: an arc i -> j costs the traversal time of j."""
+    link_time = graph.link_time_s(speeds)
+    g = nx.DiGraph()
+    g.add_nodes_from(range(graph.n_links))
+    for a, b in zip(graph.tails, graph.indices, strict=True):
+        g.add_edge(int(a), int(b), weight=float(link_time[b]))
+    out = np.full((graph.n_links, graph.n_links), np.inf)
+    for source, lengths in nx.all_pairs_dijkstra_path_length(g):
+        for target, value in lengths.items():
+            out[source, target] = value
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(random_graphs())
+def test_forward_reverse_between_match_networkx(case: tuple[LinkGraph, np.ndarray]) -> None:
+    graph, _ = case
+    oracle = TravelTimeOracle(graph)
+    ref = _reference(graph)
+    everyone = np.arange(graph.n_links)
+    np.testing.assert_allclose(oracle.from_links(everyone), ref, rtol=1e-9)
+    # to_links row r holds the cost from every link to target r: the transpose.
+    np.testing.assert_allclose(oracle.to_links(everyone), ref.T, rtol=1e-9)
+    sources, targets = everyone[::2], everyone[1::3]
+    np.testing.assert_allclose(oracle.between(sources, targets), ref[np.ix_(sources, targets)])
+    np.testing.assert_allclose(oracle.between(targets, sources), ref[np.ix_(targets, sources)])
+
+
+@settings(max_examples=60, deadline=None)
+@given(random_graphs(), st.floats(0.0, 100.0))
+def test_bounded_search(case: tuple[LinkGraph, np.ndarray], limit_s: float) -> None:
+    graph, _ = case
+    oracle = TravelTimeOracle(graph)
+    ref = _reference(graph)
+    expected = np.where(ref <= limit_s, ref, np.inf)
+    everyone = np.arange(graph.n_links)
+    np.testing.assert_allclose(oracle.from_links(everyone, limit_s=limit_s), expected)
+    np.testing.assert_allclose(oracle.to_links(everyone, limit_s=limit_s), expected.T)
+
+
+@settings(max_examples=40, deadline=None)
+@given(random_graphs())
+def test_set_speeds_swaps_weights(case: tuple[LinkGraph, np.ndarray]) -> None:
+    graph, new_speeds = case
+    oracle = TravelTimeOracle(graph)
+    oracle.set_speeds(new_speeds)
+    ref = _reference(graph, new_speeds)
+    everyone = np.arange(graph.n_links)
+    np.testing.assert_allclose(oracle.from_links(everyone), ref, rtol=1e-9)
+    np.testing.assert_allclose(oracle.to_links(everyone), ref.T, rtol=1e-9)
+    np.testing.assert_allclose(oracle.all_pairs(chunk_size=4), ref, rtol=1e-6)
+    oracle.set_speeds(None)
+    np.testing.assert_allclose(oracle.from_links(everyone), _reference(graph), rtol=1e-9)
+
+
+def test_all_pairs_process_pool_matches_single_process() -> None:
+    rng = np.random.default_rng(7)
+    n = 120
+    arcs = np.column_stack([rng.integers(0, n, 600), rng.integers(0, n, 600)])
+    arcs = arcs[arcs[:, 0] != arcs[:, 1]]
+    graph = LinkGraph.from_arcs(
+        arcs, length_m=rng.uniform(10, 400, n), speed_limit_mps=rng.uniform(5, 30, n)
+    )
+    oracle = TravelTimeOracle(graph)
+    single = oracle.all_pairs(chunk_size=17, processes=1)
+    pooled = oracle.all_pairs(chunk_size=17, processes=2)
+    assert single.dtype == np.float32
+    np.testing.assert_array_equal(single, pooled)
+    np.testing.assert_allclose(single, _reference(graph), rtol=1e-6)
+    wide = oracle.all_pairs(chunk_size=50, processes=2, dtype=np.float64)
+    np.testing.assert_allclose(wide, _reference(graph), rtol=1e-12)
+
+
+def test_capacity_weighting_uses_eq5() -> None:
+    graph = LinkGraph.from_arcs(
+        [(0, 1), (1, 2)],
+        length_m=np.array([100.0, 200.0, 300.0]),
+        speed_limit_mps=np.array([10.0, 10.0, 10.0]),
+        lanes=np.array([1, 2, 1]),
+    )
+    oracle = TravelTimeOracle(graph, weighting="capacity")
+    # 0 -> 1: (10/1 + 20/2)/2 = 10; 1 -> 2: (20/2 + 30/1)/2 = 20
+    assert oracle.from_links([0])[0].tolist() == pytest.approx([0.0, 10.0, 30.0])
+
+
+def test_bad_indices_and_limits() -> None:
+    graph = LinkGraph.from_arcs([(0, 1)], length_m=np.ones(2), speed_limit_mps=np.ones(2))
+    oracle = TravelTimeOracle(graph)
+    with pytest.raises(IndexError):
+        oracle.from_links([2])
+    with pytest.raises(ValueError):
+        oracle.from_links([0], limit_s=-1.0)
+    with pytest.raises(ValueError):
+        oracle.set_speeds(np.ones(3))
