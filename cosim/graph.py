@@ -20,6 +20,7 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -179,10 +180,12 @@ class _Parsed:
     root_tag: str = ""
 
 
-def _open(path: Path):  # type: ignore[no-untyped-def]
+def _open(path: Path) -> IO[bytes]:
     with open(path, "rb") as probe:
         magic = probe.read(2)
-    return gzip.open(path, "rb") if magic == b"\x1f\x8b" else open(path, "rb")
+    if magic == b"\x1f\x8b":
+        return cast(IO[bytes], gzip.open(path, "rb"))
+    return open(path, "rb")
 
 
 def _parse_net(path: Path) -> _Parsed:
@@ -224,7 +227,7 @@ def _read_edge(elem: ET.Element, out: _Parsed) -> None:
         return
     allowed = [passenger_allowed(lane.get("allow"), lane.get("disallow")) for lane in lanes]
     passenger_lanes = [lane for lane, ok in zip(lanes, allowed, strict=True) if ok]
-    shape_text = elem.get("shape") or lanes[len(lanes) // 2].get("shape", "")
+    shape_text = elem.get("shape") or lanes[len(lanes) // 2].get("shape") or ""
     out.edges[elem.attrib["id"]] = {
         "allowed_lanes": allowed,
         "n_passenger_lanes": len(passenger_lanes),

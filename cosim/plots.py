@@ -47,4 +47,4 @@ def plot_network(
     if title:
         ax.set_title(title)
     fig.colorbar(lines, ax=ax, label=label, shrink=0.7)
-    return fig, ax  # type: ignore[return-value]
+    return fig, ax

@@ -8,8 +8,8 @@ folder.
 
 from __future__ import annotations
 
+import gzip
 import os
-import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -69,7 +69,7 @@ def import_network(
             )
         else:
             raw = source
-        return finish_network(raw, out_dir, source=source, work_dir=Path(tmp), started=started)
+        return finish_network(raw, out_dir, source=str(source), work_dir=Path(tmp), started=started)
 
 
 def build_from_plain(
@@ -78,8 +78,12 @@ def build_from_plain(
     out_dir: str | os.PathLike[str],
     *,
     extra_options: list[str] | None = None,
+    source_label: str | None = None,
 ) -> dict[str, Any]:
-    """Build SUMO plain XML (nodes, edges) with netconvert, then finish it as an import."""
+    """Build SUMO plain XML (nodes, edges) with netconvert, then finish it as an import.
+
+    `source_label` is what network.json records as the source (default: the edges file).
+    """
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="cosim-net-") as tmp:
         raw = Path(tmp) / "raw.net.xml.gz"
@@ -95,14 +99,15 @@ def build_from_plain(
             ],
             input_name=str(edges_path),
         )
-        return finish_network(raw, out_dir, source=edges_path, work_dir=Path(tmp), started=started)
+        label = source_label or str(edges_path)
+        return finish_network(raw, out_dir, source=label, work_dir=Path(tmp), started=started)
 
 
 def finish_network(
     raw_net: Path,
     out_dir: str | os.PathLike[str],
     *,
-    source: Path,
+    source: str,
     work_dir: Path,
     started: float,
 ) -> dict[str, Any]:
@@ -139,7 +144,7 @@ def finish_network(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / NET_NAME) as tmp_net:
-        shutil.copyfile(current, tmp_net)
+        _write_reproducible(current, tmp_net)
     graph = load_link_graph(out / NET_NAME)
     summary = network_summary(graph, source=source, raw_links=n_raw_links)
     summary["import_seconds"] = round(time.perf_counter() - started, 2)
@@ -148,7 +153,7 @@ def finish_network(
     from cosim.plots import plot_network  # matplotlib only when a map is drawn
 
     with atomic_path(out / "network.png") as tmp_png:
-        fig, _ = plot_network(graph, title=f"{source.name}: {graph.n_links} links")
+        fig, _ = plot_network(graph, title=f"{Path(source).name}: {graph.n_links} links")
         fig.savefig(tmp_png, format="png", dpi=150, bbox_inches="tight")
     return summary
 
@@ -161,10 +166,10 @@ def largest_component(graph: LinkGraph) -> np.ndarray:
     return np.flatnonzero(labels == int(np.argmax(sizes)))
 
 
-def network_summary(graph: LinkGraph, *, source: Path, raw_links: int) -> dict[str, Any]:
+def network_summary(graph: LinkGraph, *, source: str, raw_links: int) -> dict[str, Any]:
     """The keys of network.json (DESIGN.md section 2) for an imported graph."""
     summary: dict[str, Any] = {
-        "source": str(source),
+        "source": source,
         "n_edges": graph.n_edges,
         "n_junctions": graph.n_junctions,
         "n_links": graph.n_links,
@@ -178,6 +183,22 @@ def network_summary(graph: LinkGraph, *, source: Path, raw_links: int) -> dict[s
     if graph.orig_boundary is not None and graph.proj_parameter != "!":
         summary["bbox_lonlat"] = list(graph.orig_boundary)
     return summary
+
+
+def _write_reproducible(src: Path, dst: Path) -> None:
+    """Copy a gzipped net without netconvert's dated header and gzip timestamp.
+
+    The header names the run's date and temporary paths; without it the same
+    input always gives the same bytes, which caches keyed on the net rely on.
+    """
+    with gzip.open(src, "rt", encoding="utf-8") as stream:
+        text = stream.read()
+    start = text.find("<!-- generated on")
+    if start != -1:
+        end = text.find("-->", start)
+        text = text[:start] + text[end + len("-->") :].lstrip("\n")
+    with open(dst, "wb") as raw, gzip.GzipFile(filename="", fileobj=raw, mode="wb", mtime=0) as stream:
+        stream.write(text.encode("utf-8"))
 
 
 def _check_readable(path: Path) -> None:
