@@ -15,7 +15,6 @@ import sumolib
 from cosim.graph import LinkGraph, load_link_graph
 from cosim.network import annarbor
 from cosim.network.netconvert import sumo_binary
-from cosim.paths import TravelTimeOracle
 
 NETWORK = Path(__file__).resolve().parents[1] / "networks" / "annarbor"
 NET = NETWORK / "network.net.xml.gz"
@@ -114,20 +113,9 @@ def test_only_bridges_cross_the_river(net: sumolib.net.Net) -> None:
 
 
 def test_river_makes_network_and_straight_distance_disagree(graph: LinkGraph) -> None:
-    mid = graph.midpoints_m
-    river_y = np.interp(mid[:, 0], annarbor.RIVER[:, 0], annarbor.RIVER[:, 1])
-    north = mid[:, 1] > river_y
-    rng = np.random.default_rng(0)
-    src = rng.choice(graph.n_links, 300, replace=False)
-    dist = TravelTimeOracle(graph, speeds_mps=np.ones(graph.n_links)).from_links(src)
-    ratios: dict[bool, list[float]] = {True: [], False: []}
-    for row, i in enumerate(src):
-        straight = np.hypot(*(mid - mid[i]).T)
-        near = (straight > 300) & (straight < 1000)
-        for across in (True, False):
-            pick = near & ((north != north[i]) if across else (north == north[i]))
-            ratios[across] += list(dist[row, pick] / straight[pick])
-    assert np.median(ratios[True]) > 1.5 * np.median(ratios[False])
+    detour = annarbor.river_detour(graph, pairs=50_000)
+    near = detour["300-1000 m"]
+    assert near["across"] > 1.5 * near["same_side"]
 
 
 def test_locations_of_interest(graph: LinkGraph) -> None:

@@ -1,4 +1,4 @@
-"""Lint is part of the suite: ruff as configured in pyproject.toml."""
+"""Lint and types are part of the suite: ruff and mypy as configured in pyproject.toml."""
 
 from __future__ import annotations
 
@@ -11,11 +11,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _run(tool: str, *args: str) -> subprocess.CompletedProcess[str]:
+    path = shutil.which(tool)
+    if path is None:
+        pytest.fail(f"{tool} is not installed: python -m pip install -e '.[test]'")
+    return subprocess.run([path, *args], cwd=ROOT, capture_output=True, text=True, check=False)
+
+
 def test_ruff_clean() -> None:
-    ruff = shutil.which("ruff")
-    if ruff is None:
-        pytest.fail("ruff is not installed: python -m pip install -e '.[test]'")
-    result = subprocess.run(
-        [ruff, "check", "cosim", "tests", "tools"], cwd=ROOT, capture_output=True, text=True
-    )
+    result = _run("ruff", "check", "cosim", "tests", "tools")
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_types_clean() -> None:
+    result = _run("mypy")
     assert result.returncode == 0, result.stdout + result.stderr

@@ -11,7 +11,8 @@ import sys
 from pathlib import Path
 
 from cosim.errors import CosimError
-from cosim.network.annarbor import generate
+from cosim.graph import load_link_graph
+from cosim.network.annarbor import generate, river_detour
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,6 +27,7 @@ def main() -> int:
     except CosimError as exc:
         print(f"build_annarbor: error: {exc}", file=sys.stderr)
         return 2
+    summary["river_detour"] = river_detour(load_link_graph(args.out / "network.net.xml.gz"))
     print(json.dumps(summary))
     return 0
 

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim._io import write_text_atomic
+from cosim._io import atomic_path, write_text_atomic
+from cosim.graph import LinkGraph, load_link_graph
 from cosim.network.importer import build_from_plain
 
 Points = NDArray[np.float64]
@@ -577,10 +578,39 @@ def generate(out_dir: str | Path, *, seed: int = 1) -> dict[str, Any]:
     return summary
 
 
+def river_detour(
+    graph: LinkGraph, *, pairs: int = 200_000, seed: int = 0
+) -> dict[str, dict[str, float]]:
+    """Median network / straight-line distance of random link pairs, by side of the river.
+
+    Keys are straight-line distance bands; each gives the median ratio for
+    pairs on the same side and across the river (link midpoints).
+    """
+    from cosim.paths import TravelTimeOracle
+
+    mid = graph.midpoints_m
+    north = mid[:, 1] > np.interp(mid[:, 0], RIVER[:, 0], RIVER[:, 1])
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, graph.n_links, pairs)
+    j = rng.integers(0, graph.n_links, pairs)
+    # Unit speeds turn travel time into network distance in metres.
+    oracle = TravelTimeOracle(graph, speeds_mps=np.ones(graph.n_links))
+    network_m = oracle.all_pairs(processes=None)[i, j]
+    straight_m = np.hypot(*(mid[i] - mid[j]).T)
+    across = north[i] != north[j]
+    out = {}
+    for lo, hi in ((300, 1000), (1000, 2000), (2000, 15000)):
+        band = (straight_m >= lo) & (straight_m < hi)
+        ratio = network_m / np.where(band, straight_m, 1.0)
+        out[f"{lo}-{hi} m"] = {
+            "same_side": round(float(np.median(ratio[band & ~across])), 3),
+            "across": round(float(np.median(ratio[band & across])), 3),
+        }
+    return out
+
+
 def _plot_layout(out: Path) -> None:
     """layout.png: the network with the river and the locations of interest."""
-    from cosim._io import atomic_path
-    from cosim.graph import load_link_graph
     from cosim.plots import plot_network
 
     graph = load_link_graph(out / "network.net.xml.gz")

@@ -197,7 +197,10 @@ def _write_reproducible(src: Path, dst: Path) -> None:
     if start != -1:
         end = text.find("-->", start)
         text = text[:start] + text[end + len("-->") :].lstrip("\n")
-    with open(dst, "wb") as raw, gzip.GzipFile(filename="", fileobj=raw, mode="wb", mtime=0) as stream:
+    with (
+        open(dst, "wb") as raw,
+        gzip.GzipFile(filename="", fileobj=raw, mode="wb", mtime=0) as stream,
+    ):
         stream.write(text.encode("utf-8"))
 
 
