@@ -10,6 +10,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from cosim.errors import CosimError
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
@@ -39,3 +41,15 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     """Write `data` as indented JSON to `path` atomically."""
     write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def ensure_output_dir(path: str | os.PathLike[str]) -> Path:
+    """Create the output folder `path` if needed; CosimError if it cannot be written."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CosimError(f"{out}: cannot create output folder ({exc.strerror})") from exc
+    if not os.access(out, os.W_OK):
+        raise CosimError(f"{out}: output folder is not writable")
+    return out

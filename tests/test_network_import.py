@@ -172,3 +172,10 @@ def test_failed_import_leaves_previous_outputs(tmp_path: Path, small_town: Path)
 
 def test_cli_usage_error_is_one_line(tmp_path: Path) -> None:
     _one_line_error(run_cli("import-net", DATA / "small_town.osm"), "--out")
+
+
+def test_output_folder_that_is_a_file(tmp_path: Path) -> None:
+    blocker = tmp_path / "taken"
+    blocker.write_text("a file, not a folder")
+    result = run_cli("import-net", DATA / "small_town.osm", "--out", blocker / "net")
+    _one_line_error(result, str(blocker / "net"), "cannot create output folder")

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from cosim._io import atomic_path, write_json_atomic
+from cosim._io import atomic_path, ensure_output_dir, write_json_atomic
 from cosim.errors import NetworkError
 from cosim.graph import LinkGraph, load_link_graph
 from cosim.network.netconvert import OSM_OPTIONS, osm_type_files, run_netconvert
@@ -51,6 +51,7 @@ def import_network(
     source = Path(input_path)
     kind = input_kind(source)
     _check_readable(source)
+    ensure_output_dir(out_dir)
     with tempfile.TemporaryDirectory(prefix="cosim-net-") as tmp:
         if kind == "osm":
             raw = Path(tmp) / "raw.net.xml.gz"
@@ -85,6 +86,7 @@ def build_from_plain(
     `source_label` is what network.json records as the source (default: the edges file).
     """
     started = time.perf_counter()
+    ensure_output_dir(out_dir)
     with tempfile.TemporaryDirectory(prefix="cosim-net-") as tmp:
         raw = Path(tmp) / "raw.net.xml.gz"
         run_netconvert(
@@ -141,8 +143,7 @@ def finish_network(
     else:
         raise NetworkError(f"{source}: the largest strongly connected component did not settle")
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_output_dir(out_dir)
     with atomic_path(out / NET_NAME) as tmp_net:
         _write_reproducible(current, tmp_net)
     graph = load_link_graph(out / NET_NAME)
