@@ -5,10 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+from pathlib import Path
+from typing import TYPE_CHECKING, NoReturn
 
 from cosim import __version__
+from cosim._io import write_text_atomic
 from cosim.errors import CosimError
+
+if TYPE_CHECKING:
+    from cosim.config import Config
 
 
 class _Parser(argparse.ArgumentParser):
@@ -32,6 +37,42 @@ def _import_net(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config(args: argparse.Namespace, *extra: str) -> Config:
+    from cosim.config import load_config
+
+    return load_config(args.config, [*args.set, *extra])
+
+
+def _demand(args: argparse.Namespace) -> int:
+    from cosim.config import dumps
+    from cosim.demand.build import build_demand, write_demand
+
+    config = _config(args, *(["demand.strict=true"] if args.strict else []))
+    demand = build_demand(config)
+    summary = write_demand(demand, args.out, progress=True)
+    write_text_atomic(Path(args.out) / "config.toml", dumps(config))
+    print(
+        f"{summary['trips']} trips: {summary['requests']} requests "
+        f"({summary['requests_per_epoch_mean']:.1f} per {config.dispatch.epoch_s:g} s epoch), "
+        f"{summary['background_vehicles']} background vehicles at scale "
+        f"{config.traffic.background_scale:g}"
+    )
+    if demand.report is not None and demand.report.skipped:
+        first_line, first_reason = demand.report.problems[0]
+        print(
+            f"skipped {demand.report.skipped} of {demand.report.rows} request rows "
+            f"(first: line {first_line}: {first_reason}); all are listed in demand.json"
+        )
+    print(f"wrote {args.out}/requests.csv, background.rou.xml.gz, demand.png, demand.json")
+    return 0
+
+
+def _add_config_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-c", "--config", metavar="FILE.toml", help="configuration file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a configuration key, e.g. demand.seed=3 (repeatable)")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cosim", description=__doc__)
     parser.add_argument("--version", action="version", version=f"cosim {__version__}")
@@ -47,6 +88,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="network file")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_import_net)
+
+    p = sub.add_parser(
+        "demand",
+        help="the scenario's requests and background traffic",
+        description="Generate (or read, with --set demand.source=FILE) the requests and route "
+        "the background traffic; write DIR/requests.csv, background.rou.xml.gz, demand.png, "
+        "demand.json and config.toml.",
+    )
+    _add_config_options(p)
+    p.add_argument("--strict", action="store_true", help="an invalid request row is fatal")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.set_defaults(func=_demand)
     return parser
 
 

@@ -54,6 +54,7 @@ class LinkGraph:
     conv_boundary: tuple[float, float, float, float]
     orig_boundary: tuple[float, float, float, float] | None
     proj_parameter: str
+    net_offset: tuple[float, float] = (0.0, 0.0)
     index: dict[str, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -303,6 +304,7 @@ def _build(path: Path, parsed: _Parsed) -> LinkGraph:
         conv_boundary=_boundary(loc.get("convBoundary")) or (0.0, 0.0, 0.0, 0.0),
         orig_boundary=_boundary(loc.get("origBoundary")),
         proj_parameter=loc.get("projParameter", "!"),
+        net_offset=_offset(loc.get("netOffset")),
     )
     graph.validate()
     return graph
@@ -319,6 +321,13 @@ def _boundary(text: str | None) -> tuple[float, float, float, float] | None:
         return None
     values = [float(v) for v in text.split(",")]
     return (values[0], values[1], values[2], values[3])
+
+
+def _offset(text: str | None) -> tuple[float, float]:
+    if not text:
+        return (0.0, 0.0)
+    x, y = (float(v) for v in text.split(",")[:2])
+    return (x, y)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -13,10 +13,14 @@ import numpy as np
 from matplotlib.collections import LineCollection
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from cosim.demand.synthetic import Trips
     from cosim.graph import LinkGraph
+    from cosim.traffic.speeds import SpeedSample
 
 
 def plot_network(
@@ -47,4 +51,59 @@ def plot_network(
     if title:
         ax.set_title(title)
     fig.colorbar(lines, ax=ax, label=label, shrink=0.7)
+    return fig, ax
+
+
+def _network_backdrop(graph: LinkGraph, ax: Axes) -> None:
+    lines = LineCollection([s for s in graph.shapes if len(s) >= 2], colors="0.8", linewidths=0.5)
+    ax.add_collection(lines)
+    ax.autoscale()
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def plot_demand(graph: LinkGraph, trips: Trips, *, gridsize: int = 45) -> tuple[Figure, Axes]:
+    """Heat maps of trip origins and destinations over the network (paper Fig. 4a)."""
+    fig, axes = plt.subplots(1, 2, figsize=(14, 7))
+    mid = graph.midpoints_m
+    for ax, links, title in (
+        (axes[0], trips.origin, "origins"),
+        (axes[1], trips.destination, "destinations"),
+    ):
+        _network_backdrop(graph, ax)
+        hb = ax.hexbin(mid[links, 0], mid[links, 1], gridsize=gridsize, mincnt=1, bins="log",
+                       cmap="inferno_r", alpha=0.8)  # fmt: skip
+        ax.set_title(f"trip {title} ({len(trips)} trips)")
+        fig.colorbar(hb, ax=ax, shrink=0.7, label="trips per cell")
+    fig.tight_layout()
+    return fig, axes[0]
+
+
+def plot_speed_map(
+    graph: LinkGraph, ratio: np.ndarray, *, title: str = "", ax: Axes | None = None
+) -> tuple[Figure, Axes]:
+    """Links coloured by speed / free-flow speed."""
+    fig, ax = plot_network(graph, values=np.clip(ratio, 0.0, 1.0), cmap="RdYlGn",
+                           label="speed / free-flow speed", title=title, ax=ax)  # fmt: skip
+    return fig, ax
+
+
+def plot_speed_series(
+    samples: Sequence[SpeedSample], *, ax: Axes | None = None
+) -> tuple[Figure, Axes]:
+    """Network mean speed ratio and vehicles in the network over time."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(9, 4))
+    else:
+        fig = ax.figure  # type: ignore[assignment]
+    t_min = np.array([s.t_s for s in samples]) / 60.0
+    ax.plot(t_min, [s.speed_ratio for s in samples], color="tab:blue")
+    ax.set_xlabel("time of day (min after midnight)")
+    ax.set_ylabel("mean speed / free flow (vehicle-weighted)", color="tab:blue")
+    ax.set_ylim(0, 1.05)
+    twin = ax.twinx()
+    twin.plot(t_min, [s.vehicles for s in samples], color="tab:gray", lw=1)
+    twin.set_ylabel("vehicles in the network", color="tab:gray")
+    fig.tight_layout()
     return fig, ax

@@ -116,7 +116,8 @@ ARTERIALS: dict[str, tuple[Points, bool]] = {
     "Packard St": (_poly((4300, 4700), (7300, 2400), (8600, 1900)), False),
     "Plymouth Rd": (_poly((4300, 6950), (7300, 7800), (9800, 8600)), False),
     "Barton Dr": (_poly((1600, 7700), (4300, 7700)), False),
-    "Broadway": (_poly((4600, 5900), (5000, 6800), (5400, 7400)), True),
+    "Broadway": (_poly((4300, 6050), (4800, 6600), (5400, 7400)), True),
+    "Fuller Rd": (_poly((5100, 6150), (6100, 6150), (6400, 7600)), True),
     "Dhu Varren Rd": (_poly((1600, 8600), (7300, 8600)), False),
 }
 
@@ -137,20 +138,20 @@ INTERCHANGES = [
 FREEWAY_CROSSINGS = [("I-94", "US-23")]
 FREEWAY_ENDS = [("M-14", "I-94", "start"), ("M-14", "US-23", "end")]
 
-DOWNTOWN = (3700.0, 4850.0, 4900.0, 5900.0)  # x0, y0, x1, y1
+DOWNTOWN = (3650.0, 4400.0, 5100.0, 6050.0)  # x0, y0, x1, y1: the roads that bound it
 DOWNTOWN_SPACING_M = 150.0
 
 LOCATIONS = [
     # name, kind, x, y, weight, spread_m
-    ("Downtown", "downtown", 4300, 5350, 0.16, 450),
-    ("Central Campus", "campus", 5500, 4900, 0.14, 450),
-    ("North Campus", "campus", 6800, 7500, 0.08, 500),
-    ("Michigan Medicine", "medical", 4800, 6050, 0.10, 300),
-    ("Briarwood Mall", "mall", 4900, 1650, 0.05, 300),
-    ("Arborland", "mall", 8300, 3350, 0.04, 300),
-    ("Research Park", "offices", 3600, 2300, 0.05, 400),
-    ("State St Offices", "offices", 5400, 2700, 0.05, 350),
-    ("Plymouth Rd Offices", "offices", 8900, 8300, 0.04, 400),
+    ("Downtown", "downtown", 4300, 5350, 0.12, 600),
+    ("Central Campus", "campus", 5500, 4900, 0.10, 550),
+    ("North Campus", "campus", 6800, 7500, 0.08, 600),
+    ("Michigan Medicine", "medical", 4800, 6050, 0.07, 400),
+    ("Briarwood Mall", "mall", 4900, 1650, 0.05, 400),
+    ("Arborland", "mall", 8300, 3350, 0.04, 400),
+    ("Research Park", "offices", 3600, 2300, 0.07, 500),
+    ("State St Offices", "offices", 5400, 2700, 0.07, 450),
+    ("Plymouth Rd Offices", "offices", 8900, 8300, 0.06, 500),
     ("Old West Side", "residential", 3300, 4600, 0.06, 500),
     ("Burns Park", "residential", 6100, 3900, 0.06, 500),
     ("Northside", "residential", 4500, 8300, 0.05, 600),
@@ -230,18 +231,17 @@ def _skeleton(rng: np.random.Generator) -> tuple[list[Road], list[Road]]:
 
 
 def _downtown() -> list[Road]:
-    """Alternating one-way streets (2 lanes) on a 150 m grid."""
+    """Alternating one-way streets (2 lanes) on a 150 m grid, meeting the bounding roads."""
     x0, y0, x1, y1 = DOWNTOWN
     roads = []
-    for k, x in enumerate(np.arange(x0, x1 + 1, DOWNTOWN_SPACING_M)):
-        if abs(x - 4300) < 1:
-            continue  # Main St runs through downtown as a two-way arterial
+    # Main St and Huron St run through downtown as two-way arterials.
+    xs = [x for x in _interior(x0, x1, DOWNTOWN_SPACING_M) if abs(x - 4300) > 50]
+    ys = [y for y in _interior(y0, y1, DOWNTOWN_SPACING_M) if abs(y - 5300) > 50]
+    for k, x in enumerate(xs):
         points = _poly((x, y0 - 1), (x, y1 + 1))
         roads.append(Road(f"downtown x{x:.0f}", "downtown", points[:: 1 if k % 2 else -1],
                           oneway=True, trim_ends=True))  # fmt: skip
-    for k, y in enumerate(np.arange(y0, y1 + 1, DOWNTOWN_SPACING_M)):
-        if abs(y - 5300) < 1:
-            continue  # Huron St (Jackson Rd) stays two-way
+    for k, y in enumerate(ys):
         points = _poly((x0 - 1, y), (x1 + 1, y))
         roads.append(Road(f"downtown y{y:.0f}", "downtown", points[:: 1 if k % 2 else -1],
                           oneway=True, trim_ends=True))  # fmt: skip
@@ -474,7 +474,7 @@ def _road_edges(road: Road, slug: str, nodes: _Nodes, rng: np.random.Generator) 
 
 # ----------------------------------------------------------------- output
 def _node_types(nodes: _Nodes, edges: list[_Edge]) -> list[str]:
-    """Traffic lights where two arterials, or an arterial and a downtown street, meet."""
+    """Traffic lights where two arterials meet."""
     touching: dict[int, set[tuple[str, str]]] = {}
     for e in edges:
         for n in (e.from_node, e.to_node):
@@ -483,9 +483,7 @@ def _node_types(nodes: _Nodes, edges: list[_Edge]) -> list[str]:
     for k in range(len(nodes.xy)):
         roads = touching.get(k, set())
         arterials = sum(1 for _, kind in roads if kind == "arterial")
-        downtown = sum(1 for _, kind in roads if kind == "downtown")
-        signal = arterials >= 2 or (arterials >= 1 and downtown >= 1)
-        types.append("traffic_light" if signal else "priority")
+        types.append("traffic_light" if arterials >= 2 else "priority")
     return types
 
 

@@ -1,0 +1,265 @@
+"""Configuration: one frozen dataclass per section, TOML in and out, a run id.
+
+Defaults are the default scenario of DESIGN.md section 3. A TOML file and
+``--set section.key=value`` overrides are merged over them; an unknown
+section or key, a value of the wrong type or out of range is a ConfigError
+naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from cosim.errors import ConfigError
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+HOUR_17_S = 17 * 3600.0
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """`path`: a network folder (with network.net.xml.gz) or a .net.xml(.gz) file."""
+
+    path: str = "networks/annarbor"
+    locations: str = ""  # locations-of-interest CSV; default: locations.csv beside the net
+
+
+@dataclass(frozen=True)
+class DemandConfig:
+    """Trips of the demand window; a share `mod_share` of them are MoD requests."""
+
+    source: str = "synthetic"  # or a requests file (.csv or SUMO .xml)
+    trips_per_hour: float = 112_500.0  # 4% of it gives 37.5 requests per 30 s
+    mod_share: float = 0.04
+    seed: int = 1
+    training_seed: int = 2  # the sample q is estimated from
+    profile: str = "evening_peak"  # or "flat"
+    begin_s: float = HOUR_17_S
+    end_s: float = HOUR_17_S + 3600.0
+    diffuse_share: float = 0.2  # trip ends drawn over all links, not a location
+    reverse_share: float = 0.25  # of home-bound trips, those going the other way
+    snap_max_m: float = 100.0  # lon,lat in request files must lie this close to a link
+    strict: bool = False  # invalid request rows are fatal instead of skipped
+    od_slice_s: float = 0.0  # q piecewise constant over slices of this length; 0 = one
+    od_smoothing: float = 0.5  # additive (Laplace) smoothing of q's counts
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Background traffic in SUMO meso and how its link speeds are sampled."""
+
+    background_scale: float = 0.16  # calibrated: see README, "Background traffic"
+    warmup_s: float = 900.0  # background traffic runs this long before dispatch starts
+    speed_sample_s: float = 30.0
+    speed_smoothing: float = 0.5  # weight of the newest sample in the moving average
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    size: int = 900
+    capacity: int = 4
+
+
+@dataclass(frozen=True)
+class DispatchConfig:
+    policy: str = "dpgmm"
+    epoch_s: float = 30.0
+    max_wait_s: float = 120.0
+    max_delay_s: float = 240.0
+    reject_after_s: float = 300.0
+    w_r: float = 1.0
+    travel_times: str = "dynamic"  # or "static"
+
+
+@dataclass(frozen=True)
+class PartitionConfig:
+    dims: int = 18
+    p: float = 2.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    begin_s: float = HOUR_17_S + 900.0  # 17:15, after the background warm-up
+    duration_s: float = 1800.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Config:
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    demand: DemandConfig = field(default_factory=DemandConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
+    dispatch: DispatchConfig = field(default_factory=DispatchConfig)
+    partition: PartitionConfig = field(default_factory=PartitionConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    base_dir: str = field(default=".", compare=False)  # relative paths resolve here
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The sections as plain dicts (what config.toml holds)."""
+        return {f.name: dataclasses.asdict(getattr(self, f.name)) for f in _sections()}
+
+    def run_id(self) -> str:
+        """A short hash of the canonical configuration: same scenario, same id."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def resolve(self, path: str) -> Path:
+        """A path from the configuration: absolute, relative to the config file, or
+        (for the bundled networks) relative to the project root."""
+        p = Path(path).expanduser()
+        if p.is_absolute():
+            return p
+        local = Path(self.base_dir) / p
+        if local.exists() or not (PROJECT_ROOT / p).exists():
+            return local
+        return PROJECT_ROOT / p
+
+
+def _sections() -> list[dataclasses.Field[Any]]:
+    return [f for f in fields(Config) if f.name != "base_dir"]
+
+
+_CHOICES = {
+    ("demand", "profile"): ("evening_peak", "flat"),
+    ("dispatch", "travel_times"): ("dynamic", "static"),
+}
+_POSITIVE = {
+    ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),
+    ("fleet", "size"), ("fleet", "capacity"), ("dispatch", "epoch_s"), ("dispatch", "max_wait_s"),
+    ("dispatch", "max_delay_s"), ("dispatch", "reject_after_s"), ("partition", "dims"),
+    ("sim", "duration_s"),
+}  # fmt: skip
+_NON_NEGATIVE = {
+    ("traffic", "background_scale"), ("traffic", "warmup_s"), ("dispatch", "w_r"),
+    ("demand", "od_slice_s"), ("demand", "od_smoothing"), ("demand", "begin_s"), ("sim", "begin_s"),
+}  # fmt: skip
+_FRACTIONS = {
+    ("demand", "mod_share"), ("demand", "diffuse_share"), ("demand", "reverse_share"),
+    ("traffic", "speed_smoothing"),
+}  # fmt: skip
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Defaults, then the TOML file `path`, then ``section.key=value`` overrides."""
+    raw: dict[str, dict[str, Any]] = {}
+    origin = "defaults"
+    base_dir = "."
+    if path is not None:
+        origin = str(path)
+        base_dir = str(Path(path).parent)
+        try:
+            with open(path, "rb") as stream:
+                loaded = tomllib.load(stream)
+        except FileNotFoundError as exc:
+            raise ConfigError(f"{path}: no such file") from exc
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+        for section, values in loaded.items():
+            if not isinstance(values, dict):
+                raise ConfigError(f"{path}: '{section}' must be a [section] of keys")
+            raw.setdefault(section, {}).update(values)
+    for item in overrides or []:
+        key, sep, text = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not name:
+            raise ConfigError(f"--set {item}: expected SECTION.KEY=VALUE")
+        raw.setdefault(section, {})[name] = _parse_value(text.strip())
+    return _build(raw, origin=origin, base_dir=base_dir)
+
+
+def _parse_value(text: str) -> Any:
+    """A TOML literal where the text is one (3, 0.5, true, "x"), else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _build(raw: dict[str, dict[str, Any]], *, origin: str, base_dir: str) -> Config:
+    known = {f.name: f for f in _sections()}
+    sections: dict[str, Any] = {}
+    for name, values in raw.items():
+        if name not in known:
+            raise ConfigError(f"{origin}: unknown section '{name}' (known: {', '.join(known)})")
+        cls = getattr(Config(), name)
+        kinds = {f.name: type(getattr(cls, f.name)) for f in fields(cls)}
+        typed = {}
+        for key, value in values.items():
+            if key not in kinds:
+                raise ConfigError(f"{origin}: unknown key {name}.{key}")
+            typed[key] = _coerce(value, kinds[key], f"{origin}: {name}.{key}")
+            _check_range(name, key, typed[key], origin)
+        sections[name] = dataclasses.replace(cls, **typed)
+    config = Config(**sections, base_dir=base_dir)
+    _check_consistency(config, origin)
+    return config
+
+
+def _coerce(value: Any, kind: type, where: str) -> Any:
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{where} must be true or false, not {value!r}")
+    if kind in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, not {value!r}")
+        if kind is int and not float(value).is_integer():
+            raise ConfigError(f"{where} must be a whole number, not {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} must be finite, not {value!r}")
+        return kind(value)
+    if not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, not {value!r}")
+    return value
+
+
+def _check_range(section: str, key: str, value: Any, origin: str) -> None:
+    where = f"{origin}: {section}.{key}"
+    if (section, key) in _CHOICES and value not in _CHOICES[section, key]:
+        raise ConfigError(
+            f"{where} must be one of {', '.join(_CHOICES[section, key])}, not {value!r}"
+        )
+    if (section, key) in _POSITIVE and not value > 0:
+        raise ConfigError(f"{where} must be positive, not {value!r}")
+    if (section, key) in _NON_NEGATIVE and value < 0:
+        raise ConfigError(f"{where} must not be negative, not {value!r}")
+    if (section, key) in _FRACTIONS and not 0 <= value <= 1:
+        raise ConfigError(f"{where} must be between 0 and 1, not {value!r}")
+
+
+def _check_consistency(config: Config, origin: str) -> None:
+    d = config.demand
+    if d.end_s <= d.begin_s:
+        raise ConfigError(f"{origin}: demand.end_s must be after demand.begin_s")
+    if d.mod_share == 0:
+        raise ConfigError(f"{origin}: demand.mod_share must be positive")
+
+
+def dumps(config: Config) -> str:
+    """The configuration as TOML that `load_config` reads back to an equal Config."""
+    lines = []
+    for section, values in config.to_dict().items():
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return json.dumps(value)  # a JSON string is a valid TOML basic string

@@ -1,0 +1,1 @@
+"""Demand: locations of interest, the synthetic evening rush, request files, and q."""

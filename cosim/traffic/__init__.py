@@ -1,0 +1,1 @@
+"""Traffic: background vehicles, the SUMO kernel and link-speed sampling."""
