@@ -70,7 +70,7 @@ def _demand(args: argparse.Namespace) -> int:
 def _add_config_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-c", "--config", metavar="FILE.toml", help="configuration file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a configuration key, e.g. demand.seed=3 (repeatable)")  # fmt: skip
+                   help="override a configuration key, e.g. demand.seed=3; repeatable")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -150,11 +150,9 @@ _FRACTIONS = {
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
     """Defaults, then the TOML file `path`, then ``section.key=value`` overrides."""
-    raw: dict[str, dict[str, Any]] = {}
-    origin = "defaults"
+    raw: dict[str, dict[str, tuple[Any, str]]] = {}  # section -> key -> (value, where from)
     base_dir = "."
     if path is not None:
-        origin = str(path)
         base_dir = str(Path(path).parent)
         try:
             with open(path, "rb") as stream:
@@ -168,14 +166,14 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
         for section, values in loaded.items():
             if not isinstance(values, dict):
                 raise ConfigError(f"{path}: '{section}' must be a [section] of keys")
-            raw.setdefault(section, {}).update(values)
+            raw.setdefault(section, {}).update({k: (v, str(path)) for k, v in values.items()})
     for item in overrides or []:
         key, sep, text = item.partition("=")
         section, dot, name = key.strip().partition(".")
         if not sep or not dot or not name:
             raise ConfigError(f"--set {item}: expected SECTION.KEY=VALUE")
-        raw.setdefault(section, {})[name] = _parse_value(text.strip())
-    return _build(raw, origin=origin, base_dir=base_dir)
+        raw.setdefault(section, {})[name] = (_parse_value(text.strip()), "--set")
+    return _build(raw, base_dir=base_dir, origin=str(path) if path else "--set")
 
 
 def _parse_value(text: str) -> Any:
@@ -186,20 +184,21 @@ def _parse_value(text: str) -> Any:
         return text
 
 
-def _build(raw: dict[str, dict[str, Any]], *, origin: str, base_dir: str) -> Config:
+def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, base_dir: str, origin: str) -> Config:
     known = {f.name: f for f in _sections()}
     sections: dict[str, Any] = {}
     for name, values in raw.items():
         if name not in known:
-            raise ConfigError(f"{origin}: unknown section '{name}' (known: {', '.join(known)})")
+            where = next(iter(values.values()))[1] if values else origin
+            raise ConfigError(f"{where}: unknown section '{name}' (known: {', '.join(known)})")
         cls = getattr(Config(), name)
         kinds = {f.name: type(getattr(cls, f.name)) for f in fields(cls)}
         typed = {}
-        for key, value in values.items():
+        for key, (value, where) in values.items():
             if key not in kinds:
-                raise ConfigError(f"{origin}: unknown key {name}.{key}")
-            typed[key] = _coerce(value, kinds[key], f"{origin}: {name}.{key}")
-            _check_range(name, key, typed[key], origin)
+                raise ConfigError(f"{where}: unknown key {name}.{key}")
+            typed[key] = _coerce(value, kinds[key], f"{where}: {name}.{key}")
+            _check_range(name, key, typed[key], where)
         sections[name] = dataclasses.replace(cls, **typed)
     config = Config(**sections, base_dir=base_dir)
     _check_consistency(config, origin)

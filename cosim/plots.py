@@ -11,6 +11,7 @@ matplotlib.use("Agg")  # headless: figures are written to files, never shown
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
+from matplotlib.ticker import FuncFormatter
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -97,13 +98,20 @@ def plot_speed_series(
         fig, ax = plt.subplots(figsize=(9, 4))
     else:
         fig = ax.figure  # type: ignore[assignment]
-    t_min = np.array([s.t_s for s in samples]) / 60.0
-    ax.plot(t_min, [s.speed_ratio for s in samples], color="tab:blue")
-    ax.set_xlabel("time of day (min after midnight)")
+    t_h = np.array([s.t_s for s in samples]) / 3600.0
+    ax.plot(t_h, [s.speed_ratio for s in samples], color="tab:blue")
+    ax.xaxis.set_major_formatter(FuncFormatter(_clock))
+    ax.set_xlabel("time of day")
     ax.set_ylabel("mean speed / free flow (vehicle-weighted)", color="tab:blue")
     ax.set_ylim(0, 1.05)
     twin = ax.twinx()
-    twin.plot(t_min, [s.vehicles for s in samples], color="tab:gray", lw=1)
+    twin.plot(t_h, [s.vehicles for s in samples], color="tab:gray", lw=1)
     twin.set_ylabel("vehicles in the network", color="tab:gray")
     fig.tight_layout()
     return fig, ax
+
+
+def _clock(hours: float, _pos: object = None) -> str:
+    """Hours after midnight as HH:MM."""
+    minutes = round(hours * 60)
+    return f"{minutes // 60:02d}:{minutes % 60:02d}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -44,3 +45,31 @@ def ann_arbor_city(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("ann_arbor_city")
     import_network(ANN_ARBOR_OSM, out)
     return out
+
+
+ANN_ARBOR_STYLE = Path(__file__).resolve().parents[1] / "networks" / "annarbor"
+
+
+@pytest.fixture(scope="session")
+def style_graph():
+    """The committed Ann Arbor-style network's link graph."""
+    from cosim.graph import load_link_graph
+
+    return load_link_graph(ANN_ARBOR_STYLE / "network.net.xml.gz")
+
+
+@pytest.fixture(scope="session")
+def style_clusters(style_graph):
+    from cosim.demand.locations import build_clusters, read_locations
+
+    return build_clusters(
+        style_graph, read_locations(ANN_ARBOR_STYLE / "locations.csv", style_graph)
+    )
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Route caches go to a folder of the test session, never the user's."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("COSIM_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+        yield

@@ -96,7 +96,7 @@ def test_ann_arbor_city_import(ann_arbor_city: Path) -> None:
     assert -83.81 < lon0 < lon1 < -83.67 and 42.22 < lat0 < lat1 < 42.33
 
 
-def _one_line_error(result, *needles: str) -> None:  # type: ignore[no-untyped-def]
+def _one_line_error(result, *needles: str) -> None:
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()

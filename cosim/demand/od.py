@@ -11,7 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim.errors import DemandError
+from cosim.config import DemandConfig
+from cosim.demand.locations import Cluster
+from cosim.errors import ConfigError, DemandError
+from cosim.graph import LinkGraph
 
 
 @dataclass(frozen=True)
@@ -73,3 +76,31 @@ def estimate_q(
     if np.any(totals == 0):
         raise DemandError("a time slice of q has no trips and no smoothing: q is undefined there")
     return ODDistribution(counts / totals, float(begin_s), width)
+
+
+def training_q(
+    graph: LinkGraph,
+    clusters: list[Cluster],
+    config: DemandConfig,
+    link_region: ArrayLike,
+    *,
+    n_regions: int,
+) -> ODDistribution:
+    """q from a training sample of the synthetic demand (`demand.training_seed`).
+
+    The controller knows the demand's distribution, not the simulated trips:
+    the training seed must differ from the simulated one.
+    """
+    from cosim.demand.synthetic import generate_trips
+
+    if config.training_seed == config.seed:
+        raise ConfigError("demand.training_seed must differ from demand.seed")
+    regions = np.asarray(link_region, dtype=np.int64)
+    if regions.shape != (graph.n_links,):
+        raise ValueError(f"expected a region for each of {graph.n_links} links")
+    trips = generate_trips(graph, clusters, config, seed=config.training_seed)
+    return estimate_q(
+        regions[trips.origin], regions[trips.destination], trips.t_s, n_regions=n_regions,
+        begin_s=config.begin_s, end_s=config.end_s, slice_s=config.od_slice_s,
+        smoothing=config.od_smoothing,
+    )  # fmt: skip

@@ -1,0 +1,92 @@
+"""Configuration: defaults, TOML and --set, validation with clear messages, run ids."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cosim.config import Config, dumps, load_config
+from cosim.errors import ConfigError
+from tests.conftest import run_cli
+
+
+def test_defaults_are_the_default_scenario() -> None:
+    c = load_config()
+    assert c.fleet.size == 900 and c.fleet.capacity == 4
+    assert (
+        c.dispatch.epoch_s == 30 and c.dispatch.max_wait_s == 120 and c.dispatch.max_delay_s == 240
+    )
+    assert c.demand.mod_share == 0.04 and c.sim.duration_s == 1800
+    # 4% of the hour's trips, per 30 s epoch: the paper's 35-40 new requests.
+    per_epoch = c.demand.trips_per_hour * c.demand.mod_share / 120
+    assert 35 <= per_epoch <= 40
+
+
+def test_file_then_overrides(tmp_path: Path) -> None:
+    path = tmp_path / "study.toml"
+    path.write_text('[demand]\nseed = 5\n[dispatch]\npolicy = "reactive"\n')
+    c = load_config(path, ["demand.seed=7", "dispatch.policy=sumo:greedyShared", "fleet.size=10"])
+    assert c.demand.seed == 7 and c.fleet.size == 10
+    assert c.dispatch.policy == "sumo:greedyShared"
+
+
+def test_dump_round_trip(tmp_path: Path) -> None:
+    c = load_config(
+        None, ["demand.seed=3", "traffic.background_scale=0.5", "network.path=x y/é.net.xml"]
+    )
+    path = tmp_path / "config.toml"
+    path.write_text(dumps(c))
+    again = load_config(path)
+    assert again == c
+    assert again.run_id() == c.run_id()
+    assert load_config(None, ["demand.seed=4"]).run_id() != c.run_id()
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("demand.nonsense=1", "unknown key demand.nonsense"),
+        ("nosuch.key=1", "unknown section 'nosuch'"),
+        ("fleet.size=many", "fleet.size must be a number"),
+        ("fleet.size=2.5", "fleet.size must be a whole number"),
+        ("fleet.size=0", "fleet.size must be positive"),
+        ("demand.mod_share=1.5", "demand.mod_share must be between 0 and 1"),
+        ("traffic.background_scale=-1", "must not be negative"),
+        ("dispatch.travel_times=sometimes", "must be one of dynamic, static"),
+        ("demand.strict=yes", "must be true or false"),
+        ("demandseed=3", "expected SECTION.KEY=VALUE"),
+    ],
+)
+def test_bad_values(override: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, [override])
+
+
+def test_bad_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[demand\nseed = 1\n")
+    with pytest.raises(ConfigError, match=f"{broken}: not valid TOML"):
+        load_config(broken)
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[fleet]\nsize = 10\nsizes = 3\n")
+    with pytest.raises(ConfigError, match=f"{typo}: unknown key fleet.sizes"):
+        load_config(typo, ["fleet.size=5"])
+
+
+def test_cli_unknown_key_is_one_line(tmp_path: Path) -> None:
+    result = run_cli("demand", "--set", "demand.colour=red", "--out", tmp_path)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "cosim demand: error: --set: unknown key demand.colour"
+    ]
+
+
+def test_resolve_prefers_the_config_folder(tmp_path: Path) -> None:
+    (tmp_path / "networks").mkdir()
+    c = Config(base_dir=str(tmp_path))
+    assert c.resolve("networks") == tmp_path / "networks"
+    bundled = Config(base_dir=str(tmp_path)).resolve("networks/annarbor")
+    assert (bundled / "network.net.xml.gz").exists()

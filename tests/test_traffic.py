@@ -1,0 +1,76 @@
+"""Background traffic in the real SUMO meso: routes, their cache, and link speeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim.config import load_config
+from cosim.demand.synthetic import generate_trips
+from cosim.traffic.background import count_vehicles, routed_background
+from cosim.traffic.run import run_background
+from cosim.traffic.speeds import MIN_SPEED_MPS, SpeedSampler
+from tests.conftest import ANN_ARBOR_STYLE
+
+NET = ANN_ARBOR_STYLE / "network.net.xml.gz"
+
+
+@pytest.fixture(scope="module")
+def busy():  # a quarter hour of heavy traffic
+    return load_config(None, ["demand.trips_per_hour=40000", "traffic.background_scale=1"])
+
+
+@pytest.fixture(scope="module")
+def routes(style_graph, style_clusters, busy):
+    trips = generate_trips(style_graph, style_clusters, busy.demand)
+    path, cached = routed_background(trips, style_graph, NET)
+    return trips, path, cached
+
+
+def test_routes_are_cached(style_graph, routes) -> None:
+    trips, path, first_cached = routes
+    assert not first_cached
+    again, cached = routed_background(trips, style_graph, NET)
+    assert cached and again == path
+    # duarouter drops only trips it cannot route; here all can be.
+    assert count_vehicles(path) == int((~trips.is_mod).sum())
+
+
+def test_loaded_links_slow_down(style_graph, routes, busy) -> None:
+    _, path, _ = routes
+    begin = busy.demand.begin_s
+    run = run_background(
+        busy, style_graph, NET, path, begin_s=begin, end_s=begin + 900, snapshot_s=begin + 900
+    )
+    assert run.stats.inserted > 5000
+    last = run.sampler.history[-1]
+    assert last.vehicles > 1000
+    assert last.speed_ratio < 0.95
+    # The per-link snapshot: loaded links are below free flow, empty ones at it.
+    slow = run.snapshot_ratio < 0.9
+    assert slow.sum() > 50
+    assert np.all(run.sampler.speeds_mps <= style_graph.speed_limit_mps + 1e-9)
+    assert np.all(run.sampler.speeds_mps >= MIN_SPEED_MPS)
+    assert run.window_speed_ratio(begin + 600, begin + 900) < 0.95
+
+
+def test_empty_roads_at_scale_zero(style_graph, routes) -> None:
+    _, path, _ = routes
+    config = load_config(None, ["traffic.background_scale=0"])
+    begin = config.demand.begin_s
+    run = run_background(
+        config, style_graph, NET, path, begin_s=begin, end_s=begin + 120, snapshot_s=begin + 60
+    )
+    assert run.stats.inserted == 0
+    assert all(h.vehicles == 0 and h.speed_ratio == 1.0 for h in run.sampler.history)
+    np.testing.assert_array_equal(run.sampler.speeds_mps, style_graph.speed_limit_mps)
+
+
+def test_sampler_smooths_and_reads_empty_links_as_free_flow() -> None:
+    free = np.array([10.0, 20.0, 30.0])
+    sampler = SpeedSampler(free, smoothing=0.5)
+    out = sampler.update(30.0, np.array([4.0, 0.0, 99.0]), np.array([3, 2, 0]))
+    # link 0: (4 + 10) / 2; link 1: a standstill reads as the floor; link 2: empty = free flow
+    np.testing.assert_allclose(out, [7.0, 0.5 * (MIN_SPEED_MPS + 20.0), 30.0])
+    assert sampler.history[-1].vehicles == 5
+    assert sampler.history[-1].speed_ratio == pytest.approx((3 * 0.4 + 2 * MIN_SPEED_MPS / 20) / 5)
