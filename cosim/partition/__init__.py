@@ -1,0 +1,1 @@
+"""Network partition: MDS of the link graph, DPGMM, baselines and their evaluation."""
