@@ -12,6 +12,10 @@ from typing import Any
 
 from cosim.errors import CosimError
 
+# Read once: os.umask can only be read by setting it, which races other threads.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
@@ -24,9 +28,9 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     try:
         yield tmp
         # mkstemp creates 0600; outputs get the permissions of an ordinary file.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        os.chmod(tmp, 0o666 & ~_UMASK)
+        if target.is_dir():
+            raise CosimError(f"{target}: is a folder, cannot write a file there")
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)

@@ -101,7 +101,6 @@ class Config:
     dispatch: DispatchConfig = field(default_factory=DispatchConfig)
     partition: PartitionConfig = field(default_factory=PartitionConfig)
     sim: SimConfig = field(default_factory=SimConfig)
-    base_dir: str = field(default=".", compare=False)  # relative paths resolve here
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The sections as plain dicts (what config.toml holds)."""
@@ -113,24 +112,47 @@ class Config:
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def resolve(self, path: str) -> Path:
-        """A path from the configuration: absolute, relative to the config file, or
-        (for the bundled networks) relative to the project root."""
+        """A path of the configuration. Paths from a file or --set were made absolute
+        when loaded; a relative one (the defaults) is relative to the working folder or,
+        failing that, to the project (the bundled networks)."""
         p = Path(path).expanduser()
-        if p.is_absolute():
+        if p.is_absolute() or p.exists() or not (PROJECT_ROOT / p).exists():
             return p
-        local = Path(self.base_dir) / p
-        if local.exists() or not (PROJECT_ROOT / p).exists():
-            return local
         return PROJECT_ROOT / p
 
 
 def _sections() -> list[dataclasses.Field[Any]]:
-    return [f for f in fields(Config) if f.name != "base_dir"]
+    return list(fields(Config))
+
+
+# Keys holding file paths: relative values are relative to the file that set them
+# (the working folder for --set), and are stored absolute so config.toml re-runs anywhere.
+_PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source")}
+
+
+def _absolute(section: str, key: str, value: Any, base: Path) -> Any:
+    if (section, key) not in _PATH_KEYS or not isinstance(value, str) or not value:
+        return value
+    if (section, key) == ("demand", "source") and value == "synthetic":
+        return value
+    p = Path(value).expanduser()
+    if p.is_absolute():
+        return str(p)
+    here = base / p
+    # A bundled path such as networks/annarbor stays relative when it is not here.
+    return str(here.resolve()) if here.exists() or not (PROJECT_ROOT / p).exists() else value
 
 
 _CHOICES = {
     ("demand", "profile"): ("evening_peak", "flat"),
     ("dispatch", "travel_times"): ("dynamic", "static"),
+    ("dispatch", "policy"): (
+        "dpgmm",
+        "reactive",
+        "sumo:greedy",
+        "sumo:greedyShared",
+        "sumo:routeExtension",
+    ),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),
@@ -141,19 +163,16 @@ _POSITIVE = {
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("dispatch", "w_r"),
     ("demand", "od_slice_s"), ("demand", "od_smoothing"), ("demand", "begin_s"), ("sim", "begin_s"),
+    ("demand", "seed"), ("demand", "training_seed"), ("partition", "seed"), ("sim", "seed"),
 }  # fmt: skip
-_FRACTIONS = {
-    ("demand", "mod_share"), ("demand", "diffuse_share"), ("demand", "reverse_share"),
-    ("traffic", "speed_smoothing"),
-}  # fmt: skip
+_FRACTIONS = {("demand", "mod_share"), ("demand", "diffuse_share"), ("demand", "reverse_share")}
+_POSITIVE_FRACTIONS = {("traffic", "speed_smoothing")}  # in (0, 1]
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
     """Defaults, then the TOML file `path`, then ``section.key=value`` overrides."""
     raw: dict[str, dict[str, tuple[Any, str]]] = {}  # section -> key -> (value, where from)
-    base_dir = "."
     if path is not None:
-        base_dir = str(Path(path).parent)
         try:
             with open(path, "rb") as stream:
                 loaded = tomllib.load(stream)
@@ -161,19 +180,22 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
             raise ConfigError(f"{path}: no such file") from exc
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+        base = Path(path).parent
         for section, values in loaded.items():
             if not isinstance(values, dict):
                 raise ConfigError(f"{path}: '{section}' must be a [section] of keys")
-            raw.setdefault(section, {}).update({k: (v, str(path)) for k, v in values.items()})
+            for k, v in values.items():
+                raw.setdefault(section, {})[k] = (_absolute(section, k, v, base), str(path))
     for item in overrides or []:
         key, sep, text = item.partition("=")
         section, dot, name = key.strip().partition(".")
         if not sep or not dot or not name:
             raise ConfigError(f"--set {item}: expected SECTION.KEY=VALUE")
-        raw.setdefault(section, {})[name] = (_parse_value(text.strip()), "--set")
-    return _build(raw, base_dir=base_dir, origin=str(path) if path else "--set")
+        value = _absolute(section, name, _parse_value(text.strip()), Path.cwd())
+        raw.setdefault(section, {})[name] = (value, "--set")
+    return _build(raw, origin=str(path) if path else "--set")
 
 
 def _parse_value(text: str) -> Any:
@@ -184,7 +206,7 @@ def _parse_value(text: str) -> Any:
         return text
 
 
-def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, base_dir: str, origin: str) -> Config:
+def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, origin: str) -> Config:
     known = {f.name: f for f in _sections()}
     sections: dict[str, Any] = {}
     for name, values in raw.items():
@@ -200,7 +222,7 @@ def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, base_dir: str, origin:
             typed[key] = _coerce(value, kinds[key], f"{where}: {name}.{key}")
             _check_range(name, key, typed[key], where)
         sections[name] = dataclasses.replace(cls, **typed)
-    config = Config(**sections, base_dir=base_dir)
+    config = Config(**sections)
     _check_consistency(config, origin)
     return config
 
@@ -213,10 +235,15 @@ def _coerce(value: Any, kind: type, where: str) -> Any:
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, not {value!r}")
+        try:
+            if not math.isfinite(value) or abs(value) > 1e15:
+                raise ConfigError(
+                    f"{where} must be a finite number of sensible size, not {value!r}"
+                )
+        except OverflowError:
+            raise ConfigError(f"{where} is too large") from None
         if kind is int and not float(value).is_integer():
             raise ConfigError(f"{where} must be a whole number, not {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(f"{where} must be finite, not {value!r}")
         return kind(value)
     if not isinstance(value, str):
         raise ConfigError(f"{where} must be a string, not {value!r}")
@@ -235,6 +262,8 @@ def _check_range(section: str, key: str, value: Any, origin: str) -> None:
         raise ConfigError(f"{where} must not be negative, not {value!r}")
     if (section, key) in _FRACTIONS and not 0 <= value <= 1:
         raise ConfigError(f"{where} must be between 0 and 1, not {value!r}")
+    if (section, key) in _POSITIVE_FRACTIONS and not 0 < value <= 1:
+        raise ConfigError(f"{where} must be above 0 and at most 1, not {value!r}")
 
 
 def _check_consistency(config: Config, origin: str) -> None:
@@ -261,4 +290,4 @@ def _toml_value(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, (int, float)):
         return repr(value)
-    return json.dumps(value)  # a JSON string is a valid TOML basic string
+    return json.dumps(value, ensure_ascii=False)  # a JSON string is a valid TOML basic string

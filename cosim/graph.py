@@ -163,12 +163,15 @@ def load_link_graph(path: str | os.PathLike[str]) -> LinkGraph:
     """Read a SUMO ``.net.xml`` (optionally gzipped) into a validated LinkGraph."""
     path = Path(path)
     try:
-        parsed = _parse_net(path)
+        return _build(path, _parse_net(path))
     except FileNotFoundError as exc:
         raise NetworkError(f"{path}: no such file") from exc
     except (ET.ParseError, EOFError, gzip.BadGzipFile, OSError, UnicodeDecodeError) as exc:
         raise NetworkError(f"{path}: not a readable SUMO network ({_one_line(exc)})") from exc
-    return _build(path, parsed)
+    except KeyError as exc:
+        raise NetworkError(f"{path}: an element lacks the attribute {exc}") from exc
+    except (ValueError, IndexError) as exc:
+        raise NetworkError(f"{path}: malformed attribute value ({_one_line(exc)})") from exc
 
 
 @dataclass

@@ -53,10 +53,9 @@ class TravelTimeOracle:
         # Stable sort by head keeps each transposed row sorted by tail.
         self._to_reverse = np.argsort(heads, kind="stable")
         reverse_indptr = np.concatenate([[0], np.cumsum(np.bincount(heads, minlength=n))])
-        data = np.zeros(graph.n_arcs, dtype=np.float64)
-        self._forward = sp.csr_matrix((data, heads, graph.indptr), shape=(n, n))
+        self._forward = graph.csr(np.zeros(graph.n_arcs))
         self._reverse = sp.csr_matrix(
-            (data.copy(), graph.tails[self._to_reverse], reverse_indptr), shape=(n, n)
+            (np.zeros(graph.n_arcs), graph.tails[self._to_reverse], reverse_indptr), shape=(n, n)
         )
         self.speeds_mps: FloatArray = graph.speed_limit_mps
         self.set_speeds(speeds_mps)
@@ -75,10 +74,6 @@ class TravelTimeOracle:
         self._forward.data[:] = weights
         self._reverse.data[:] = weights[self._to_reverse]
         self.speeds_mps = self.graph.speed_limit_mps if speeds is None else speeds.copy()
-
-    def link_time_s(self) -> FloatArray:
-        """Traversal time of every link at the current speeds."""
-        return self.graph.link_time_s(self.speeds_mps)
 
     def from_links(self, sources: ArrayLike, *, limit_s: float = np.inf) -> FloatArray:
         """(len(sources), n_links) costs from each source to every link.
@@ -147,7 +142,10 @@ class TravelTimeOracle:
         return np.atleast_2d(result)
 
     def _indices(self, nodes: ArrayLike) -> NDArray[np.int64]:
-        idx = np.atleast_1d(np.asarray(nodes, dtype=np.int64))
+        raw = np.atleast_1d(np.asarray(nodes))
+        if raw.size and not np.issubdtype(raw.dtype, np.integer):
+            raise TypeError(f"link indices must be integers, got {raw.dtype}")
+        idx = raw.astype(np.int64)
         if idx.ndim != 1:
             raise ValueError("link indices must be a 1-D sequence")
         if idx.size and (idx.min() < 0 or idx.max() >= self.n_links):

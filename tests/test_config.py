@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.config import Config, dumps, load_config
+from cosim.config import dumps, load_config
 from cosim.errors import ConfigError
 from tests.conftest import run_cli
 
@@ -55,6 +55,10 @@ def test_dump_round_trip(tmp_path: Path) -> None:
         ("traffic.background_scale=-1", "must not be negative"),
         ("dispatch.travel_times=sometimes", "must be one of dynamic, static"),
         ("demand.strict=yes", "must be true or false"),
+        ("demand.seed=-1", "must not be negative"),
+        ("fleet.size=1" + "0" * 400, "too large|sensible size"),
+        ("traffic.speed_smoothing=0", "above 0 and at most 1"),
+        ("dispatch.policy=magic", "must be one of"),
         ("demandseed=3", "expected SECTION.KEY=VALUE"),
     ],
 )
@@ -84,9 +88,24 @@ def test_cli_unknown_key_is_one_line(tmp_path: Path) -> None:
     ]
 
 
-def test_resolve_prefers_the_config_folder(tmp_path: Path) -> None:
-    (tmp_path / "networks").mkdir()
-    c = Config(base_dir=str(tmp_path))
-    assert c.resolve("networks") == tmp_path / "networks"
-    bundled = Config(base_dir=str(tmp_path)).resolve("networks/annarbor")
-    assert (bundled / "network.net.xml.gz").exists()
+def test_paths_are_relative_to_where_they_were_set(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "mine.csv").write_text("t_request_s,origin,destination\n")
+    (study / "c.toml").write_text('[demand]\nsource = "mine.csv"\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "other.csv").write_text("")
+    monkeypatch.chdir(elsewhere)
+    assert load_config(study / "c.toml").demand.source == str(study / "mine.csv")
+    c = load_config(study / "c.toml", ["demand.source=other.csv"])
+    assert c.demand.source == str(elsewhere / "other.csv")
+    # The dump holds absolute paths, so it re-runs from any folder.
+    dumped = tmp_path / "dumped.toml"
+    dumped.write_text(dumps(c))
+    monkeypatch.chdir(tmp_path)
+    assert load_config(dumped).demand.source == str(elsewhere / "other.csv")
+    # The bundled network resolves from anywhere.
+    assert (load_config().resolve("networks/annarbor") / "network.net.xml.gz").exists()

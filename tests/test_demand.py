@@ -108,3 +108,15 @@ def test_locations_by_lon_lat_on_the_city_network(ann_arbor_city) -> None:
     clusters = build_clusters(city, locations)
     assert len(clusters) == len(locations)
     assert all(len(c.links) > 0 for c in clusters)
+
+
+def test_redrawn_destinations_keep_whole_labels(style_graph, style_clusters) -> None:
+    # Clusters of one link each make origin == destination common, so many ends are redrawn.
+    tiny = [
+        dataclasses.replace(c, links=c.links[:1], probabilities=np.ones(1)) for c in style_clusters
+    ]
+    config = load_config(None, ["demand.trips_per_hour=5000", "demand.diffuse_share=0"]).demand
+    trips = generate_trips(style_graph, tiny, config)
+    names = {c.location.name for c in tiny}
+    assert set(trips.destination_label) <= names
+    assert set(trips.origin_label) <= names

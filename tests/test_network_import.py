@@ -80,13 +80,14 @@ def test_sumo_net_import(small_town: Path, tmp_path: Path, name: str) -> None:
 
 
 @pytest.mark.parametrize("suffix", [".osm.gz", ".osm.xml", ".osm.xml.gz"])
-def test_osm_suffixes(tmp_path: Path, suffix: str) -> None:
+def test_osm_suffixes(tmp_path: Path, suffix: str, small_town: Path) -> None:
     text = (DATA / "small_town.osm").read_bytes()
     src = tmp_path / f"town{suffix}"
     src.write_bytes(gzip.compress(text) if suffix.endswith(".gz") else text)
     result = run_cli("import-net", src, "--out", tmp_path / "out")
     assert result.returncode == 0, result.stderr
-    assert json.loads((tmp_path / "out" / "network.json").read_text())["n_links"] == 45
+    same = json.loads((small_town / "network.json").read_text())["n_links"]
+    assert json.loads((tmp_path / "out" / "network.json").read_text())["n_links"] == same
 
 
 def test_ann_arbor_city_import(ann_arbor_city: Path) -> None:
@@ -179,3 +180,22 @@ def test_output_folder_that_is_a_file(tmp_path: Path) -> None:
     blocker.write_text("a file, not a folder")
     result = run_cli("import-net", DATA / "small_town.osm", "--out", blocker / "net")
     _one_line_error(result, str(blocker / "net"), "cannot create output folder")
+
+
+LANE = '<lane id="a_0" index="0" speed="{speed}" length="{length}" shape="0,0 10,0"/>'
+
+
+@pytest.mark.parametrize(
+    ("edge", "words"),
+    [
+        ('<edge id="a" from="n1" to="n2">' + LANE.format(speed=10, length="abc") + "</edge>",
+         "malformed attribute"),
+        ('<edge id="a" from="n1" to="n2">' + LANE.format(speed=10, length=10) + "</edge>"
+         '<connection from="a" to="a" fromLane="0"/>', "lacks the attribute"),
+        ('<location convBoundary="0,0,1"/>', "malformed attribute"),
+    ],
+)  # fmt: skip
+def test_malformed_sumo_net(tmp_path: Path, edge: str, words: str) -> None:
+    src = tmp_path / "odd.net.xml"
+    src.write_text(f"<net>{edge}</net>\n")
+    _one_line_error(run_cli("import-net", src, "--out", tmp_path / "o"), str(src), words)

@@ -21,7 +21,8 @@ def sample(style_graph) -> Requests:
     n = 50
     origin = rng.integers(0, style_graph.n_links, n)
     dest = (origin + 1 + rng.integers(0, style_graph.n_links - 1, n)) % style_graph.n_links
-    t = np.sort(rng.uniform(BEGIN, END, n)).round(2)
+    t = np.sort(rng.uniform(BEGIN, END, n))
+    t[-1] = np.nextafter(END, BEGIN)  # the last instant of the window must survive a round trip
     return Requests([f"q{k}" for k in range(n)], t, origin, dest)
 
 
@@ -36,7 +37,7 @@ def test_round_trip(tmp_path: Path, style_graph, sample: Requests, suffix: str) 
     back, report = _read(path, style_graph)
     assert report.skipped == 0 and report.rows == len(sample)
     assert back.ids == sample.ids
-    np.testing.assert_allclose(back.t_s, sample.t_s)
+    np.testing.assert_array_equal(back.t_s, sample.t_s)
     np.testing.assert_array_equal(back.origin, sample.origin)
     np.testing.assert_array_equal(back.destination, sample.destination)
 
@@ -137,3 +138,30 @@ def test_cli_strict_bad_row_is_one_line(tmp_path: Path, style_graph) -> None:
         f"cosim demand: error: {path}:3: unknown link 'nosuchlink'"
     ]
     assert "Traceback" not in result.stderr
+
+
+def test_spreadsheet_exports_and_bad_encodings(tmp_path: Path, style_graph) -> None:
+    a, b = style_graph.link_ids[10], style_graph.link_ids[20]
+    bom = tmp_path / "excel.csv"
+    bom.write_bytes(f"t_request_s,origin,destination\r\n61300,{a},{b}\r\n".encode("utf-8-sig"))
+    requests, _ = _read(bom, style_graph)
+    assert len(requests) == 1
+    latin = tmp_path / "latin.csv"
+    latin.write_bytes(f"t_request_s,origin,destination\n61300,{a},caf\xe9\n".encode("latin-1"))
+    with pytest.raises(DemandError, match="not UTF-8"):
+        _read(latin, style_graph)
+    with pytest.raises(DemandError, match="cannot read"):
+        _read(_folder_named(tmp_path), style_graph)
+
+
+def _folder_named(tmp_path: Path) -> Path:
+    folder = tmp_path / "folder.csv"
+    folder.mkdir()
+    return folder
+
+
+def test_a_file_without_one_valid_request_is_an_error(tmp_path: Path, style_graph) -> None:
+    path = tmp_path / "none.csv"
+    path.write_text("t_request_s,origin,destination\n61300,nowhere,gone\n")
+    with pytest.raises(DemandError, match=r"no valid request in 1 rows \(line 2: unknown link"):
+        _read(path, style_graph)

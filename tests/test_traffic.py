@@ -36,6 +36,13 @@ def test_routes_are_cached(style_graph, routes) -> None:
     assert count_vehicles(path) == int((~trips.is_mod).sum())
 
 
+def test_other_trips_miss_the_cache(style_graph, routes) -> None:
+    trips, path, _ = routes
+    fewer = trips.subset(np.arange(len(trips)) < 2000)
+    other, cached = routed_background(fewer, style_graph, NET)
+    assert not cached and other != path
+
+
 def test_loaded_links_slow_down(style_graph, routes, busy) -> None:
     _, path, _ = routes
     begin = busy.demand.begin_s

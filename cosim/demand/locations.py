@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,10 +52,14 @@ def read_locations(path: str | Path, graph: LinkGraph) -> list[Location]:
     """
     path = Path(path)
     try:
-        with open(path, newline="", encoding="utf-8") as stream:
+        with open(path, newline="", encoding="utf-8-sig") as stream:
             rows = list(csv.DictReader(stream))
     except FileNotFoundError as exc:
         raise DemandError(f"{path}: no such file") from exc
+    except UnicodeDecodeError as exc:
+        raise DemandError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    except OSError as exc:
+        raise DemandError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     if not rows:
         raise DemandError(f"{path}: no locations")
     columns = set(rows[0])
@@ -79,8 +84,8 @@ def read_locations(path: str | Path, graph: LinkGraph) -> list[Location]:
             raise DemandError(
                 f"{path}:{line}: unknown kind {row['kind']!r} (known: {', '.join(KINDS)})"
             )
-        if not (weight > 0 and spread > 0):
-            raise DemandError(f"{path}:{line}: weight and spread_m must be positive")
+        if not (0 < weight < math.inf and 0 < spread < math.inf):
+            raise DemandError(f"{path}:{line}: weight and spread_m must be positive and finite")
         out.append(Location(row["name"], row["kind"], (a, b), weight, spread))
     if geo:
         from cosim.geo import Projection
@@ -113,6 +118,7 @@ class LinkLocator:
         self._owner = np.concatenate(owners)
 
     def nearest(self, xy_m: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The link nearest each point (by its shape) and the distance to it, in metres."""
         dist, idx = self._tree.query(np.atleast_2d(xy_m))
         return self._owner[idx], np.asarray(dist, dtype=np.float64)
 
@@ -132,7 +138,7 @@ def build_clusters(graph: LinkGraph, locations: list[Location]) -> list[Cluster]
     """Each location's links within 2 spreads of network distance, Gaussian-weighted."""
     if not locations:
         return []
-    centres, _ = nearest_links(graph, np.array([loc.xy_m for loc in locations]))
+    centres, _ = LinkLocator(graph).nearest(np.array([loc.xy_m for loc in locations]))
     metres = TravelTimeOracle(graph, speeds_mps=np.ones(graph.n_links))  # unit speed: metres
     clusters = []
     for loc, centre in zip(locations, centres, strict=True):

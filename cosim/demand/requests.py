@@ -106,12 +106,17 @@ def read_requests(
     if not path.exists():
         raise DemandError(f"{path}: no such file")
     name = path.name.lower()
-    if name.endswith(".csv"):
-        rows = _csv_rows(path)
-    elif name.endswith((".xml", ".xml.gz")):
-        rows = _xml_rows(path)
-    else:
-        raise DemandError(f"{path}: unknown request file type (expected .csv or SUMO .xml)")
+    try:
+        if name.endswith(".csv"):
+            rows = _csv_rows(path)
+        elif name.endswith((".xml", ".xml.gz")):
+            rows = _xml_rows(path)
+        else:
+            raise DemandError(f"{path}: unknown request file type (expected .csv or SUMO .xml)")
+    except UnicodeDecodeError as exc:
+        raise DemandError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    except OSError as exc:
+        raise DemandError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     resolver = _Resolver(graph, snap_max_m)
     report = ReadReport(str(path))
     ids: list[str] = []
@@ -141,6 +146,11 @@ def read_requests(
         times.append(t)
         origins.append(origin)
         dests.append(dest)
+    if not ids:
+        first = (
+            f" (line {report.problems[0][0]}: {report.problems[0][1]})" if report.problems else ""
+        )
+        raise DemandError(f"{path}: no valid request in {report.rows} rows{first}")
     order = np.argsort(np.array(times, dtype=np.float64), kind="stable")
     requests = Requests(
         ids=[ids[i] for i in order],
@@ -172,7 +182,7 @@ class _Row:
 
 
 def _csv_rows(path: Path) -> list[_Row]:
-    with open(path, newline="", encoding="utf-8") as stream:
+    with open(path, newline="", encoding="utf-8-sig") as stream:  # -sig: spreadsheet BOMs
         reader = csv.reader(stream)
         header = next(reader, None)
         if header is None:
@@ -258,7 +268,7 @@ def write_requests_csv(path: str | Path, requests: Requests, graph: LinkGraph) -
         for rid, t, o, d in zip(
             requests.ids, requests.t_s, requests.origin, requests.destination, strict=True
         ):
-            writer.writerow([rid, f"{t:.2f}", graph.link_ids[o], graph.link_ids[d]])
+            writer.writerow([rid, repr(float(t)), graph.link_ids[o], graph.link_ids[d]])
 
 
 def write_requests_xml(path: str | Path, requests: Requests, graph: LinkGraph) -> None:
@@ -267,7 +277,7 @@ def write_requests_xml(path: str | Path, requests: Requests, graph: LinkGraph) -
     for rid, t, o, d in zip(
         requests.ids, requests.t_s, requests.origin, requests.destination, strict=True
     ):
-        person = ET.SubElement(root, "person", id=rid, depart=f"{t:.2f}")
+        person = ET.SubElement(root, "person", id=rid, depart=repr(float(t)))
         ET.SubElement(
             person,
             "ride",

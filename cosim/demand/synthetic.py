@@ -79,6 +79,10 @@ def generate_trips(
     rng = np.random.default_rng(config.seed if seed is None else seed)
     hours = (config.end_s - config.begin_s) / 3600.0
     n = round(config.trips_per_hour * hours)
+    if n < 1:
+        raise DemandError(
+            f"demand.trips_per_hour={config.trips_per_hour:g} gives no trip in the window"
+        )
     t_s = departure_times(
         n, begin_s=config.begin_s, end_s=config.end_s, profile=config.profile, rng=rng
     )
@@ -107,7 +111,8 @@ def generate_trips(
     else:
         raise DemandError("could not draw trips with destination != origin")
     is_mod = rng.random(n) < config.mod_share
-    return Trips(t_s, origin, dest, origin_label, dest_label, is_mod)
+    # Labels stay object arrays until here, so a redrawn end never truncates a name.
+    return Trips(t_s, origin, dest, origin_label.astype(str), dest_label.astype(str), is_mod)
 
 
 def _cluster_groups(clusters: list[Cluster]) -> dict[str, list[Cluster]]:
@@ -124,11 +129,11 @@ def _draw_ends(
     length_p: NDArray[np.float64],
     diffuse_share: float,
     rng: np.random.Generator,
-) -> tuple[NDArray[np.int64], NDArray[np.str_]]:
-    """One trip end per entry of `groups` ('work', 'home' or 'any')."""
+) -> tuple[NDArray[np.int64], NDArray[np.object_]]:
+    """One trip end per entry of `groups` ('work', 'home' or 'any'), with its label."""
     n = groups.size
     links = np.empty(n, dtype=np.int64)
-    labels = np.full(n, DIFFUSE, dtype=object)
+    labels = np.full(n, DIFFUSE, dtype=object)  # object: names of any length
     diffuse = rng.random(n) < diffuse_share if by_kind["any"] else np.ones(n, dtype=bool)
     for group, members in by_kind.items():
         rows = np.flatnonzero((groups == group) & ~diffuse)
@@ -142,4 +147,4 @@ def _draw_ends(
             labels[at] = cluster.location.name
     rows = np.flatnonzero(diffuse)
     links[rows] = rng.choice(length_p.size, size=rows.size, p=length_p)
-    return links, labels.astype(str)
+    return links, labels

@@ -24,6 +24,16 @@ def sumo_home() -> Path:
     return Path(sumo.SUMO_HOME)
 
 
+def sumo_version() -> str:
+    """The installed eclipse-sumo version (part of every cache key built on SUMO's output)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("eclipse-sumo")
+    except PackageNotFoundError:
+        return str(sumo_home())
+
+
 def sumo_binary(name: str) -> Path:
     """Path of a SUMO executable (netconvert, sumo, duarouter, ...)."""
     path = sumo_home() / "bin" / name
@@ -58,7 +68,7 @@ def run_netconvert(args: list[str], *, input_name: str) -> None:
     env = dict(os.environ, SUMO_HOME=str(sumo_home()))
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if proc.returncode != 0:
-        message = _first_error(proc.stderr)
+        message = first_error(proc.stderr)
         if "No edges loaded" in message:
             message = f"no drivable passenger roads (netconvert: {message})"
         else:
@@ -66,8 +76,8 @@ def run_netconvert(args: list[str], *, input_name: str) -> None:
         raise NetworkError(f"{input_name}: {message}")
 
 
-def _first_error(stderr: str) -> str:
-    """The first 'Error:' of netconvert's output, with the line/column it names."""
+def first_error(stderr: str) -> str:
+    """The first 'Error:' of a SUMO tool's output, with the line/column it names."""
     lines = [line.strip() for line in stderr.splitlines() if line.strip()]
     for i, line in enumerate(lines):
         if line.startswith("Error:"):

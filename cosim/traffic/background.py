@@ -22,13 +22,12 @@ from cosim._io import atomic_path
 from cosim.demand.synthetic import Trips
 from cosim.errors import NetworkError
 from cosim.graph import LinkGraph
-from cosim.network.netconvert import sumo_binary, sumo_home
+from cosim.network.netconvert import first_error, sumo_binary, sumo_version
 
 ROUTER_OPTIONS = [
     "--ignore-errors",  # an unroutable trip is dropped, not fatal
     "--no-step-log",
     "--no-warnings",
-    "--routing-threads", str(os.cpu_count() or 1),
     "--departlane", "best",
     "--departspeed", "max",
     "--departpos", "random_free",
@@ -59,12 +58,13 @@ def routed_background(trips: Trips, graph: LinkGraph, net_path: Path) -> tuple[P
     background = trips.subset(~trips.is_mod)
     text = trips_xml(background, graph)
     key = hashlib.sha256()
+    # The thread count is left out: it changes the machine's speed, not the routes.
     for part in (
         _file_digest(net_path),
         text,
         " ".join(ROUTER_OPTIONS),
         __version__,
-        str(sumo_home()),
+        sumo_version(),
     ):
         key.update(part.encode())
     path = cache_dir() / "routes" / f"{key.hexdigest()[:20]}.rou.xml.gz"
@@ -76,13 +76,11 @@ def routed_background(trips: Trips, graph: LinkGraph, net_path: Path) -> tuple[P
         out = Path(tmp) / "routes.rou.xml.gz"
         cmd = [
             str(sumo_binary("duarouter")), "-n", str(net_path), "--route-files", str(trips_file),
-            "-o", str(out), *ROUTER_OPTIONS,
+            "-o", str(out), *ROUTER_OPTIONS, "--routing-threads", str(os.cpu_count() or 1),
         ]  # fmt: skip
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
-            raise NetworkError(
-                f"{net_path}: duarouter failed: {proc.stderr.strip().splitlines()[-1:]}"
-            )
+            raise NetworkError(f"{net_path}: duarouter failed: {first_error(proc.stderr)}")
         with atomic_path(path) as tmp_path:
             shutil.copyfile(out, tmp_path)
     return path, False

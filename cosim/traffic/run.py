@@ -61,8 +61,7 @@ def run_background(
             raw, counts = kernel.link_states()
             sampler.update(t, raw, counts)
             if abs(t - snapshot_s) < traffic.speed_sample_s / 2:
-                reading = np.where(counts > 0, raw, graph.speed_limit_mps)
-                snapshot = np.minimum(reading / graph.speed_limit_mps, 1.0)
+                snapshot = sampler.last_reading_mps / graph.speed_limit_mps
     return BackgroundRun(
         sampler, kernel.stats, time.perf_counter() - started, end_s - begin_s, snapshot_s, snapshot
     )

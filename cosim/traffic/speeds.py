@@ -33,12 +33,14 @@ class SpeedSampler:
     free_flow_mps: NDArray[np.float64]
     smoothing: float = 0.5
     speeds_mps: NDArray[np.float64] = field(init=False)
+    last_reading_mps: NDArray[np.float64] = field(init=False)  # the newest reading, unsmoothed
     history: list[SpeedSample] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not 0 < self.smoothing <= 1:
             raise ValueError("smoothing must be in (0, 1]")
         self.speeds_mps = self.free_flow_mps.copy()
+        self.last_reading_mps = self.free_flow_mps.copy()
 
     def update(
         self, t_s: float, raw_mps: NDArray[np.float64], counts: NDArray[np.int64]
@@ -46,6 +48,7 @@ class SpeedSampler:
         """Fold one reading in; returns the smoothed speeds."""
         reading = np.where(counts > 0, raw_mps, self.free_flow_mps)
         reading = np.clip(reading, MIN_SPEED_MPS, self.free_flow_mps)
+        self.last_reading_mps = reading
         self.speeds_mps = self.smoothing * reading + (1.0 - self.smoothing) * self.speeds_mps
         self.history.append(summarize(t_s, reading, counts, self.free_flow_mps))
         return self.speeds_mps

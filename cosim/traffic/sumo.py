@@ -70,11 +70,11 @@ class SumoKernel:
         self.stats = KernelStats()
         options = _pairs(MESO_OPTIONS)
         options.update(
-            {"--net-file": str(net_path), "--begin": f"{begin_s:g}", "--seed": str(seed),
-             "--scale": f"{scale:g}"}
+            {"--net-file": str(net_path), "--begin": repr(float(begin_s)), "--seed": str(seed),
+             "--scale": repr(float(scale))}
         )  # fmt: skip
         if end_s is not None:
-            options["--end"] = f"{end_s:g}"
+            options["--end"] = repr(float(end_s))
         if route_files:
             options["--route-files"] = ",".join(str(p) for p in route_files)
         options.update(_pairs(extra_options))  # the caller's value wins over ours
@@ -109,10 +109,6 @@ class SumoKernel:
     ) -> None:
         self.close()
 
-    @property
-    def time_s(self) -> float:
-        return float(libsumo.simulation.getTime())
-
     def step_to(self, t_s: float) -> None:
         """Advance one second at a time up to `t_s`, counting insertions and teleports."""
         sim = libsumo.simulation
@@ -122,9 +118,6 @@ class SumoKernel:
             self.stats.inserted += sim.getDepartedNumber()
             self.stats.arrived += sim.getArrivedNumber()
             self.stats.teleports += sim.getStartingTeleportNumber()
-
-    def vehicles_running(self) -> int:
-        return int(libsumo.vehicle.getIDCount())
 
     def link_states(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Mean speed (m/s) and vehicle count of every link, in `link_ids` order.
