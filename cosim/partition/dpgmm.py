@@ -1,0 +1,535 @@
+"""Dirichlet-process Gaussian mixture by collapsed Gibbs sampling (paper eq. 6-11).
+
+The component parameters are integrated out under a Normal-Wishart base
+measure (mean mu0, scale kappa0, degrees of freedom nu0, scale matrix psi0),
+so a point's likelihood under a component is the Student-t posterior
+predictive of the points already in it, and the Chinese restaurant process
+(eq. 11) weighs components by their size and a new one by alpha.
+
+Each component keeps the Cholesky factor of its posterior scale matrix psi_n
+and its log-determinant, updated by rank one when a point joins or leaves,
+so the predictive costs O(d^2) per component. Single-site Gibbs mixes badly,
+so sweeps alternate with split-merge moves (sequentially allocated, Dahl
+2005), and the chain starts from a k-means over-clustering. The per-point
+loops are compiled with numba.
+
+Data-driven defaults (used where a hyper-parameter is None): mu0 = data mean,
+kappa0 = 0.01 (a vague prior on the component mean), nu0 = d + 2, and psi0
+chosen so that the prior mean of a component covariance is the data
+covariance divided by `cov_shrink` (default 25: a component is much smaller
+than the whole data set).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+from scipy.special import gammaln, multigammaln
+
+Array = NDArray[np.float64]
+MAX_COMPONENTS = 1024  # slots; a new component is not offered once all are in use
+
+
+# ------------------------------------------------------------------ kernels
+@njit(cache=True)
+def _chol_rank1(lower: Array, v: Array, sign: float) -> bool:
+    """In place: lower <- chol(lower lower^T + sign v v^T); v is overwritten."""
+    d = v.size
+    for k in range(d):
+        lkk = lower[k, k]
+        r2 = lkk * lkk + sign * v[k] * v[k]
+        if r2 <= 0.0:
+            return False
+        r = math.sqrt(r2)
+        c = r / lkk
+        s = v[k] / lkk
+        lower[k, k] = r
+        for i in range(k + 1, d):
+            lower[i, k] = (lower[i, k] + sign * s * v[i]) / c
+            v[i] = c * v[i] - s * lower[i, k]
+    return True
+
+
+@njit(cache=True)
+def _logdet(lower: Array) -> float:
+    total = 0.0
+    for k in range(lower.shape[0]):
+        total += math.log(lower[k, k])
+    return 2.0 * total
+
+
+@njit(cache=True)
+def _add(n, mean, chol, logdet, k, x, kappa0):
+    kappa = kappa0 + n[k]
+    diff = x - mean[k]
+    _chol_rank1(chol[k], diff * math.sqrt(kappa / (kappa + 1.0)), 1.0)
+    mean[k] += diff / (kappa + 1.0)
+    n[k] += 1
+    logdet[k] = _logdet(chol[k])
+
+
+@njit(cache=True)
+def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0):
+    if n[k] == 1:
+        n[k] = 0
+        mean[k] = mu0
+        chol[k] = chol0
+        logdet[k] = logdet0
+        return True
+    kappa = kappa0 + n[k]
+    without = (kappa * mean[k] - x) / (kappa - 1.0)
+    ok = _chol_rank1(chol[k], (x - without) * math.sqrt((kappa - 1.0) / kappa), -1.0)
+    mean[k] = without
+    n[k] -= 1
+    logdet[k] = _logdet(chol[k])
+    return ok
+
+
+@njit(cache=True)
+def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0):
+    """log Student-t posterior predictive of x under one component."""
+    d = x.size
+    kappa = kappa0 + n_k
+    df = nu0 + n_k - d + 1.0
+    c = (kappa + 1.0) / (kappa * df)  # shape matrix = c * psi_n
+    z = np.empty(d)
+    maha = 0.0
+    for r in range(d):  # forward substitution: z = L^-1 (x - mean)
+        acc = x[r] - mean_k[r]
+        for s in range(r):
+            acc -= chol_k[r, s] * z[s]
+        z[r] = acc / chol_k[r, r]
+        maha += z[r] * z[r]
+    maha /= c
+    return (
+        math.lgamma(0.5 * (df + d)) - math.lgamma(0.5 * df) - 0.5 * d * math.log(df * math.pi)
+        - 0.5 * (d * math.log(c) + logdet_k) - 0.5 * (df + d) * math.log1p(maha / df)
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kappa0, nu0, mu0,
+                 chol0, logdet0, log_alpha, prior_pred):  # fmt: skip
+    """One sweep of single-site collapsed Gibbs; returns False on a numerical failure."""
+    slots = n.size
+    logp = np.empty(slots + 1)
+    for t in range(order.size):
+        i = order[t]
+        k = labels[i]
+        if not _remove(n, mean, chol, logdet, k, x[i], kappa0, mu0, chol0, logdet0):
+            return False
+        if n[k] == 0:
+            active[k] = False
+        free = -1
+        top = -np.inf
+        for j in range(slots):
+            if active[j]:
+                logp[j] = math.log(n[j]) + _log_pred(
+                    n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0
+                )
+            else:
+                logp[j] = -np.inf
+                if free < 0:
+                    free = j
+            top = max(top, logp[j])
+        logp[slots] = log_alpha + prior_pred[i] if free >= 0 else -np.inf
+        top = max(top, logp[slots])
+        total = 0.0
+        for j in range(slots + 1):
+            logp[j] = math.exp(logp[j] - top)
+            total += logp[j]
+        target = uniforms[t] * total
+        pick = slots
+        acc = 0.0
+        for j in range(slots + 1):
+            acc += logp[j]
+            if acc >= target and logp[j] > 0:
+                pick = j
+                break
+        if pick == slots:
+            pick = free
+            active[pick] = True
+        _add(n, mean, chol, logdet, pick, x[i], kappa0)
+        labels[i] = pick
+    return True
+
+
+@njit(cache=True)
+def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0):
+    """Sequential allocation of `others` between the components of i and of j.
+
+    With `fixed_side` empty the sides are sampled (a split proposal); otherwise
+    they are those given (the reverse move of a merge). Returns (side, log q).
+    """
+    d = x.shape[1]
+    n = np.zeros(2, dtype=np.int64)
+    mean = np.empty((2, d))
+    chol = np.empty((2, d, d))
+    logdet = np.empty(2)
+    for s in range(2):
+        mean[s] = mu0
+        chol[s] = chol0
+        logdet[s] = logdet0
+    _add(n, mean, chol, logdet, 0, x[i], kappa0)
+    _add(n, mean, chol, logdet, 1, x[j], kappa0)
+    side = np.empty(others.size, dtype=np.bool_)
+    log_q = 0.0
+    for t in range(others.size):
+        p = others[t]
+        la = math.log(n[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], kappa0, nu0)
+        lb = math.log(n[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], kappa0, nu0)
+        top = max(la, lb)
+        log_norm = top + math.log(math.exp(la - top) + math.exp(lb - top))
+        if fixed_side.size:
+            side[t] = fixed_side[t]
+        else:
+            side[t] = uniforms[t] < math.exp(la - log_norm)
+        log_q += (la if side[t] else lb) - log_norm
+        _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0)
+    return side, log_q
+
+
+# --------------------------------------------------------------- the model
+@dataclass
+class NormalWishart:
+    """Base measure: mu0 (d,), kappa0 > 0, nu0 > d - 1, psi0 (d, d) positive definite."""
+
+    mu0: Array
+    kappa0: float
+    nu0: float
+    psi0: Array
+    chol0: Array = field(init=False)
+    logdet0: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        d = self.mu0.size
+        if not self.kappa0 > 0 or not self.nu0 > d - 1:
+            raise ValueError(f"need kappa0 > 0 and nu0 > d - 1 = {d - 1}")
+        self.mu0 = np.ascontiguousarray(self.mu0, dtype=np.float64)
+        self.chol0 = np.ascontiguousarray(np.linalg.cholesky(self.psi0), dtype=np.float64)
+        self.logdet0 = float(_logdet(self.chol0))
+
+    @property
+    def dim(self) -> int:
+        return int(self.mu0.size)
+
+    def kernel_args(self) -> tuple[float, Array, Array, float]:
+        return float(self.kappa0), self.mu0, self.chol0, self.logdet0
+
+
+def chol_update(lower: Array, v: Array, *, sign: float = 1.0) -> Array:
+    """Cholesky factor of L L^T + sign v v^T (a new array), in O(d^2)."""
+    out = np.array(lower, dtype=np.float64)
+    if not _chol_rank1(out, np.array(v, dtype=np.float64), float(sign)):
+        raise np.linalg.LinAlgError("downdate would make the matrix indefinite")
+    return out
+
+
+class Component:
+    """One component's sufficient statistics, on the same kernels the sampler runs."""
+
+    def __init__(self, prior: NormalWishart) -> None:
+        self.prior = prior
+        self._n = np.zeros(1, dtype=np.int64)
+        self._mean = prior.mu0.copy()[None, :]
+        self._chol = prior.chol0.copy()[None, :, :]
+        self._logdet = np.array([prior.logdet0])
+
+    n = property(lambda self: int(self._n[0]))
+    mean = property(lambda self: self._mean[0])
+    chol = property(lambda self: self._chol[0])
+    logdet = property(lambda self: float(self._logdet[0]))
+
+    def add(self, x: Array) -> None:
+        _add(
+            self._n,
+            self._mean,
+            self._chol,
+            self._logdet,
+            0,
+            np.asarray(x, np.float64),
+            self.prior.kappa0,
+        )
+
+    def remove(self, x: Array) -> None:
+        if self.n == 0:
+            raise ValueError("component is empty")
+        kappa0, mu0, chol0, logdet0 = self.prior.kernel_args()
+        if not _remove(self._n, self._mean, self._chol, self._logdet, 0, np.asarray(x, np.float64),
+                       kappa0, mu0, chol0, logdet0):  # fmt: skip
+            raise np.linalg.LinAlgError("downdate lost positive definiteness")
+
+    def log_predictive(self, x: Array) -> Array:
+        """log Student-t posterior predictive of the rows of `x`."""
+        rows = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        p = self.prior
+        return np.array(
+            [_log_pred(self.n, self.mean, self.chol, self.logdet, r, p.kappa0, p.nu0) for r in rows]
+        )
+
+    def log_marginal(self) -> float:
+        return _log_marginal_stats(self.n, self.logdet, self.prior)
+
+    def covariance(self) -> Array:
+        """Posterior mean of the component covariance."""
+        return (self.chol @ self.chol.T) / max(self.prior.nu0 + self.n - self.prior.dim - 1.0, 1e-9)
+
+
+def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart) -> float:
+    d = prior.dim
+    kappa, nu = prior.kappa0 + n, prior.nu0 + n
+    return float(
+        -0.5 * n * d * np.log(np.pi) + 0.5 * d * (np.log(prior.kappa0) - np.log(kappa))
+        + 0.5 * prior.nu0 * prior.logdet0 - 0.5 * nu * logdet_n
+        + multigammaln(0.5 * nu, d) - multigammaln(0.5 * prior.nu0, d)
+    )  # fmt: skip
+
+
+def _stats_from_points(points: Array, prior: NormalWishart) -> tuple[int, Array, Array]:
+    """(n, posterior mean, Cholesky factor of psi_n) computed afresh from the points."""
+    n = points.shape[0]
+    kappa = prior.kappa0 + n
+    mean = (prior.kappa0 * prior.mu0 + points.sum(axis=0)) / kappa
+    psi = (
+        prior.psi0
+        + points.T @ points
+        + prior.kappa0 * np.outer(prior.mu0, prior.mu0)
+        - kappa * np.outer(mean, mean)
+    )
+    return n, mean, np.linalg.cholesky(0.5 * (psi + psi.T))
+
+
+def log_marginal(points: Array, prior: NormalWishart) -> float:
+    """log p(points) of one component, from its sufficient statistics."""
+    n, _, chol = _stats_from_points(np.atleast_2d(points), prior)
+    return _log_marginal_stats(n, float(_logdet(chol)), prior)
+
+
+def default_prior(x: Array, *, kappa0: float | None = None, nu0: float | None = None,
+                  mu0: Array | None = None, psi0: Array | None = None,
+                  cov_shrink: float = 25.0) -> NormalWishart:  # fmt: skip
+    """The data-driven defaults of the module docstring, for any hyper-parameter left None."""
+    d = x.shape[1]
+    nu = float(d + 2) if nu0 is None else float(nu0)
+    if psi0 is None:
+        cov = np.atleast_2d(np.cov(x, rowvar=False)) + 1e-9 * np.eye(d)
+        psi0 = cov / cov_shrink * (nu - d - 1.0)
+    return NormalWishart(
+        x.mean(axis=0) if mu0 is None else np.asarray(mu0, dtype=np.float64),
+        0.01 if kappa0 is None else float(kappa0), nu, np.asarray(psi0, dtype=np.float64),
+    )  # fmt: skip
+
+
+class DPGMM:
+    """DP Gaussian mixture, collapsed Gibbs with split-merge (scikit-learn conventions).
+
+    Parameters
+    ----------
+    alpha : CRP concentration (eq. 11).
+    kappa0, nu0, mu0, psi0, cov_shrink : Normal-Wishart base measure (defaults: module docstring).
+    n_sweeps : Gibbs sweeps over all points.
+    split_merge : split-merge proposals after each sweep.
+    init : "kmeans" (over-clustering with `n_init_clusters`) or "single" (one component).
+    """
+
+    def __init__(
+        self, *, alpha: float = 1.0, kappa0: float | None = None, nu0: float | None = None,
+        mu0: Array | None = None, psi0: Array | None = None, cov_shrink: float = 25.0,
+        n_sweeps: int = 30, split_merge: int = 150, init: str = "kmeans", n_init_clusters: int = 60,
+        random_state: int | None = None,
+    ) -> None:  # fmt: skip
+        self.alpha = alpha
+        self.kappa0 = kappa0
+        self.nu0 = nu0
+        self.mu0 = mu0
+        self.psi0 = psi0
+        self.cov_shrink = cov_shrink
+        self.n_sweeps = n_sweeps
+        self.split_merge = split_merge
+        self.init = init
+        self.n_init_clusters = n_init_clusters
+        self.random_state = random_state
+
+    # ------------------------------------------------------------ fitting
+    def fit(self, x: Array, *, progress: bool = False) -> DPGMM:
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        self._check(x)
+        rng = np.random.default_rng(self.random_state)
+        prior = default_prior(x, kappa0=self.kappa0, nu0=self.nu0, mu0=self.mu0, psi0=self.psi0,
+                              cov_shrink=self.cov_shrink)  # fmt: skip
+        self.prior_ = prior
+        slots = min(MAX_COMPONENTS, x.shape[0])
+        self._x = x
+        self._n = np.zeros(slots, dtype=np.int64)
+        self._mean = np.tile(prior.mu0, (slots, 1))
+        self._chol = np.tile(prior.chol0, (slots, 1, 1))
+        self._logdet = np.full(slots, prior.logdet0)
+        self._active = np.zeros(slots, dtype=np.bool_)
+        self._labels = self._initial_labels(x, rng)
+        for k in np.unique(self._labels):
+            self._set(k, np.flatnonzero(self._labels == k))
+        prior_pred = Component(prior).log_predictive(x)
+        kappa0, mu0, chol0, logdet0 = prior.kernel_args()
+        self.trace_: list[dict[str, float]] = []
+        self.split_merge_accepted_ = 0
+        from tqdm import tqdm
+
+        for sweep in tqdm(range(self.n_sweeps), desc="DPGMM sweeps", disable=not progress):
+            ok = _gibbs_sweep(
+                x, self._labels, rng.permutation(x.shape[0]), rng.random(x.shape[0]), self._n,
+                self._mean, self._chol, self._logdet, self._active, kappa0, float(prior.nu0), mu0,
+                chol0, logdet0, math.log(self.alpha), prior_pred,
+            )  # fmt: skip
+            if not ok:
+                self._refresh()  # round-off broke a downdate: recompute every component
+            for _ in range(self.split_merge):
+                self.split_merge_accepted_ += self._split_merge(rng)
+            self.trace_.append(
+                {"sweep": sweep, "K": int(self._active.sum()), "log_joint": self.log_joint()}
+            )
+        self._compact()
+        self.labels_ = self._labels.copy()
+        self.n_clusters_ = int(self._active.sum())
+        self.counts_ = self._n[: self.n_clusters_].copy()
+        self.weights_ = self.counts_ / self.counts_.sum()
+        self.means_ = self._mean[: self.n_clusters_].copy()
+        self.covariances_ = np.array(
+            [self._component(k).covariance() for k in range(self.n_clusters_)]
+        )
+        return self
+
+    @staticmethod
+    def _check(x: Array) -> None:
+        if x.ndim != 2 or x.shape[0] < 2:
+            raise ValueError("need a 2-D array of at least two points")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("points must be finite")
+        if x.shape[0] <= x.shape[1]:
+            raise ValueError(
+                f"{x.shape[0]} points in {x.shape[1]} dimensions: need more points than dims"
+            )
+        if np.allclose(x, x[0]):
+            raise ValueError("all points are identical: there is nothing to cluster")
+
+    def _initial_labels(self, x: Array, rng: np.random.Generator) -> NDArray[np.int64]:
+        if self.init == "single":
+            return np.zeros(x.shape[0], dtype=np.int64)
+        if self.init != "kmeans":
+            raise ValueError(f"unknown init {self.init!r}")
+        from sklearn.cluster import KMeans
+
+        k = min(self.n_init_clusters, x.shape[0], self._n.size)
+        labels = KMeans(k, n_init=1, random_state=int(rng.integers(2**31))).fit_predict(x)
+        return np.unique(labels, return_inverse=True)[1].astype(np.int64)
+
+    def _set(self, k: int, members: NDArray[np.int64]) -> None:
+        """Slot k holds exactly `members` (statistics recomputed from the points)."""
+        if members.size == 0:
+            self._n[k], self._active[k] = 0, False
+            self._mean[k], self._chol[k], self._logdet[k] = (
+                self.prior_.mu0,
+                self.prior_.chol0,
+                self.prior_.logdet0,
+            )
+            return
+        n, mean, chol = _stats_from_points(self._x[members], self.prior_)
+        self._n[k], self._mean[k], self._chol[k] = n, mean, chol
+        self._logdet[k] = _logdet(chol)
+        self._active[k] = True
+        self._labels[members] = k
+
+    def _refresh(self) -> None:
+        for k in np.flatnonzero(self._active):
+            self._set(int(k), np.flatnonzero(self._labels == k))
+
+    def _compact(self) -> None:
+        """Renumber the active slots 0..K-1."""
+        order = np.flatnonzero(self._active)
+        remap = np.full(self._n.size, -1, dtype=np.int64)
+        remap[order] = np.arange(order.size)
+        self._labels = remap[self._labels]
+        for name in ("_n", "_mean", "_chol", "_logdet"):
+            arr = getattr(self, name)
+            arr[: order.size] = arr[order].copy()
+        self._active[:] = False
+        self._active[: order.size] = True
+
+    def _component(self, k: int) -> Component:
+        comp = Component(self.prior_)
+        comp._n[0], comp._mean[0], comp._chol[0], comp._logdet[0] = (
+            self._n[k],
+            self._mean[k],
+            self._chol[k],
+            self._logdet[k],
+        )
+        return comp
+
+    def _split_merge(self, rng: np.random.Generator) -> bool:
+        """One sequentially allocated split-merge proposal; True if accepted."""
+        x, labels, prior = self._x, self._labels, self.prior_
+        i, j = rng.choice(x.shape[0], size=2, replace=False)
+        ki, kj = int(labels[i]), int(labels[j])
+        same = ki == kj
+        members = np.flatnonzero((labels == ki) | (labels == kj))
+        others = rng.permutation(members[(members != i) & (members != j)])
+        fixed = np.empty(0, dtype=np.bool_) if same else labels[others] == ki
+        kappa0, mu0, chol0, logdet0 = prior.kernel_args()
+        side, log_q = _allocate(x, i, j, others, fixed, rng.random(others.size), kappa0,
+                                float(prior.nu0), mu0, chol0, logdet0)  # fmt: skip
+        with_i = np.concatenate([[i], others[side]])
+        with_j = np.concatenate([[j], others[~side]])
+        crp = (
+            math.log(self.alpha)
+            + gammaln(with_i.size)
+            + gammaln(with_j.size)
+            - gammaln(members.size)
+        )
+        likelihood = log_marginal(x[with_i], prior) + log_marginal(x[with_j], prior)
+        split_terms = crp + likelihood - log_marginal(x[members], prior)
+        log_accept = split_terms - log_q if same else log_q - split_terms
+        if math.log(rng.random()) >= log_accept:
+            return False
+        if same:
+            free = np.flatnonzero(~self._active)
+            if free.size == 0:
+                return False
+            self._set(ki, with_i)
+            self._set(int(free[0]), with_j)
+        else:
+            self._set(kj, np.empty(0, dtype=np.int64))
+            self._set(ki, members)
+        return True
+
+    # ------------------------------------------------------------ results
+    def log_joint(self) -> float:
+        """log p(labels) under the CRP plus the components' log marginal likelihoods."""
+        ks = np.flatnonzero(self._active)
+        counts = self._n[ks].astype(np.float64)
+        crp = (
+            ks.size * math.log(self.alpha)
+            + gammaln(counts).sum()
+            + gammaln(self.alpha)
+            - gammaln(counts.sum() + self.alpha)
+        )
+        return float(
+            crp
+            + sum(
+                _log_marginal_stats(int(self._n[k]), float(self._logdet[k]), self.prior_)
+                for k in ks
+            )
+        )
+
+    def log_predictive(self, x: Array) -> Array:
+        """(n, K) log posterior predictive of each point under each component."""
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        return np.column_stack(
+            [self._component(k).log_predictive(x) for k in range(self.n_clusters_)]
+        )
+
+    def predict(self, x: Array) -> NDArray[np.int64]:
+        """The component of highest posterior predictive for each point."""
+        return np.argmax(self.log_predictive(x), axis=1)

@@ -1,0 +1,149 @@
+"""The DPGMM collapsed Gibbs sampler: its predictive, its updates, and what it finds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_t
+from sklearn.metrics import adjusted_rand_score
+
+from cosim.partition.dpgmm import DPGMM, Component, NormalWishart, chol_update, log_marginal
+
+
+def _prior(d: int) -> NormalWishart:
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(d, d))
+    return NormalWishart(rng.normal(size=d), 0.7, d + 3.0, a @ a.T + d * np.eye(d))
+
+
+def _posterior(points: np.ndarray, prior: NormalWishart) -> tuple[np.ndarray, np.ndarray, float]:
+    """The Normal-Wishart posterior's Student-t predictive, from the textbook formulas."""
+    n, d = points.shape
+    mean = points.mean(axis=0)
+    scatter = (points - mean).T @ (points - mean)
+    kappa, nu = prior.kappa0 + n, prior.nu0 + n
+    mu = (prior.kappa0 * prior.mu0 + n * mean) / kappa
+    psi = (
+        prior.psi0
+        + scatter
+        + prior.kappa0 * n / kappa * np.outer(mean - prior.mu0, mean - prior.mu0)
+    )
+    df = nu - d + 1
+    return mu, psi * (kappa + 1) / (kappa * df), df
+
+
+def test_log_predictive_matches_scipy_multivariate_t() -> None:
+    rng = np.random.default_rng(0)
+    d = 4
+    prior = _prior(d)
+    points = rng.normal(size=(30, d)) * 3
+    comp = Component(prior)
+    for x in points:
+        comp.add(x)
+    queries = rng.normal(size=(8, d)) * 4
+    loc, shape, df = _posterior(points, prior)
+    np.testing.assert_allclose(
+        comp.log_predictive(queries), multivariate_t(loc, shape, df=df).logpdf(queries)
+    )
+    # The empty component's predictive is the prior predictive.
+    empty = Component(prior)
+    loc0 = prior.mu0
+    shape0 = prior.psi0 * (prior.kappa0 + 1) / (prior.kappa0 * (prior.nu0 - d + 1))
+    expected = multivariate_t(loc0, shape0, df=prior.nu0 - d + 1).logpdf(queries)
+    np.testing.assert_allclose(empty.log_predictive(queries), expected)
+
+
+def test_rank_one_updates_against_a_fresh_cholesky() -> None:
+    rng = np.random.default_rng(1)
+    d = 6
+    prior = _prior(d)
+    points = rng.normal(size=(200, d)) * 5
+    comp = Component(prior)
+    members: list[int] = []
+    for _ in range(600):
+        if members and rng.random() < 0.45:
+            comp.remove(points[members.pop(int(rng.integers(len(members))))])
+        else:
+            k = int(rng.integers(len(points)))
+            comp.add(points[k])
+            members.append(k)
+    assert comp.n == len(members)
+    loc, shape, df = _posterior(points[members], prior)
+    kappa = prior.kappa0 + len(members)
+    psi = shape * kappa * df / (kappa + 1)
+    np.testing.assert_allclose(comp.chol @ comp.chol.T, psi, rtol=1e-8)
+    np.testing.assert_allclose(comp.chol, np.linalg.cholesky(psi), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(comp.mean, loc)
+    assert comp.logdet == pytest.approx(np.linalg.slogdet(psi)[1])
+
+
+def test_chol_update_and_downdate() -> None:
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(5, 5))
+    m = a @ a.T + np.eye(5)
+    v = rng.normal(size=5)
+    up = chol_update(np.linalg.cholesky(m), v)
+    np.testing.assert_allclose(up @ up.T, m + np.outer(v, v))
+    down = chol_update(up, v, sign=-1.0)
+    np.testing.assert_allclose(down @ down.T, m)
+    with pytest.raises(np.linalg.LinAlgError):
+        chol_update(np.eye(2), np.array([2.0, 0.0]), sign=-1.0)
+
+
+def test_marginal_likelihood_is_the_product_of_predictives() -> None:
+    rng = np.random.default_rng(3)
+    prior = _prior(3)
+    points = rng.normal(size=(25, 3))
+    comp = Component(prior)
+    chain = 0.0
+    for x in points:  # p(x_1..x_n) = prod_i p(x_i | x_<i)
+        chain += comp.log_predictive(x)[0]
+        comp.add(x)
+    assert comp.log_marginal() == pytest.approx(chain)
+    assert log_marginal(points, prior) == pytest.approx(chain)
+
+
+def _blobs(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-25, 25, (5, 3))
+    x = np.vstack([c + rng.normal(size=(60, 3)) for c in centres])
+    return x, np.repeat(np.arange(5), 60)
+
+
+@pytest.mark.parametrize("init", ["single", "kmeans"])
+def test_recovers_well_separated_clusters(init: str) -> None:
+    x, truth = _blobs()
+    model = DPGMM(init=init, n_init_clusters=20, n_sweeps=12, split_merge=20, random_state=0).fit(x)
+    assert adjusted_rand_score(truth, model.labels_) >= 0.9
+    assert model.n_clusters_ == 5
+    assert [t["K"] for t in model.trace_][-1] == 5
+    assert model.means_.shape == (5, 3) and model.covariances_.shape == (5, 3, 3)
+    assert model.weights_.sum() == pytest.approx(1.0)
+    # New points go to the component they were drawn around.
+    assert adjusted_rand_score(truth, model.predict(x)) >= 0.9
+
+
+def test_the_chain_settles_from_above_and_below() -> None:
+    x, _ = _blobs(1)
+    above = DPGMM(
+        init="kmeans", n_init_clusters=30, n_sweeps=25, split_merge=20, random_state=1
+    ).fit(x)
+    below = DPGMM(init="single", n_sweeps=25, split_merge=20, random_state=1).fit(x)
+    k_above = [t["K"] for t in above.trace_]
+    k_below = [t["K"] for t in below.trace_]
+    assert k_above[0] > 5 and k_below[0] <= 5
+    assert k_above[-1] == k_below[-1] == 5
+    assert below.split_merge_accepted_ > 0
+
+
+@pytest.mark.parametrize(
+    ("x", "message"),
+    [
+        (np.ones((10, 3)), "identical"),
+        (np.random.default_rng(0).normal(size=(3, 4)), "more points than dims"),
+        (np.array([[0.0, np.nan], [1.0, 2.0], [3.0, 4.0]]), "finite"),
+    ],
+)
+def test_degenerate_input(x: np.ndarray, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        DPGMM().fit(x)
