@@ -67,6 +67,41 @@ def _demand(args: argparse.Namespace) -> int:
     return 0
 
 
+def _partition(args: argparse.Namespace) -> int:
+    from cosim.config import dumps
+    from cosim.partition.pipeline import run_partition, write_partition
+
+    config = _config(args)
+    network = None
+    if args.network:
+        network = Path(args.network)
+        if network.is_dir():
+            network = network / "network.net.xml.gz"
+        if not network.exists():
+            raise CosimError(f"{args.network}: no such network (import one with cosim import-net)")
+    out = Path(args.out) if args.out else Path("results") / "partition" / config.run_id()
+    result = run_partition(config, network=network, progress=True)
+    write_partition(result, out)
+    write_text_atomic(out / "config.toml", dumps(config))
+    s = result.summary
+    print(
+        f"{s['n_links']} links; MDS {s['mds']['dims']} dims: MAPE {100 * s['mds']['mape']:.2f}% "
+        f"(paper: 5% at 18); DPGMM: K = {s['dpgmm']['n_clusters']} regions (paper: 30)"
+    )
+    k = s["dpgmm"]["n_clusters"]
+    header = f"{'method':<8} {'space':<10} {'k':>3} {'mean tt to centre (s)':>22}"
+    print(f"{header} {'std over clusters (s)':>22}")
+    for row in s["comparison"]:
+        if row["k"] != k:
+            continue
+        mean = "-" if row["mean_tt_to_center_s"] is None else f"{row['mean_tt_to_center_s']:.1f}"
+        std = "-" if row["std_cluster_tt_s"] is None else f"{row['std_cluster_tt_s']:.1f}"
+        name = f"{row['method']:<8} {row['space']:<10} {row['k']:>3}"
+        print(f"{name} {mean:>22} {std:>22}  {row['status']}")
+    print(f"wrote {out}/partition.json, regions.csv, figures/")
+    return 0
+
+
 def _add_config_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-c", "--config", metavar="FILE.toml", help="configuration file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -100,6 +135,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="an invalid request row is fatal")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_demand)
+
+    p = sub.add_parser(
+        "partition",
+        help="partition the network: MDS, DPGMM, regions and the comparison",
+        description="Shortest paths on the capacity-normalized graph, MDS, DPGMM on the demand's "
+        "trip ends, regions for every link, and the comparison with k-means and EM-GMM. "
+        "Writes DIR/partition.json, regions.csv, config.toml and figures/.",
+    )
+    _add_config_options(p)
+    p.add_argument(
+        "--network", metavar="PATH", help="network folder or .net.xml(.gz) (default: network.path)"
+    )
+    p.add_argument(
+        "--out", metavar="DIR", help="output folder (default results/partition/<run id>)"
+    )
+    p.set_defaults(func=_partition)
     return parser
 
 

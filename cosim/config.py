@@ -83,6 +83,10 @@ class PartitionConfig:
     dims: int = 18
     p: float = 2.0
     seed: int = 0
+    points: int = 8000  # trip ends (origins and destinations) the mixtures are fitted on
+    sweep_links: int = 1000  # links of the dims sweep (MAPE vs dims on a random subset)
+    alpha: float = 1.0  # the DPGMM's concentration
+    sweeps: int = 30
 
 
 @dataclass(frozen=True)
@@ -158,7 +162,8 @@ _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),
     ("fleet", "size"), ("fleet", "capacity"), ("dispatch", "epoch_s"), ("dispatch", "max_wait_s"),
     ("dispatch", "max_delay_s"), ("dispatch", "reject_after_s"), ("partition", "dims"),
-    ("sim", "duration_s"),
+    ("sim", "duration_s"), ("partition", "points"), ("partition", "sweep_links"),
+    ("partition", "alpha"), ("partition", "sweeps"), ("partition", "p"),
 }  # fmt: skip
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("dispatch", "w_r"),

@@ -15,6 +15,7 @@ from matplotlib.ticker import FuncFormatter
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
+    from typing import Any
 
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
@@ -115,3 +116,99 @@ def _clock(hours: float, _pos: object = None) -> str:
     """Hours after midnight as HH:MM."""
     minutes = round(hours * 60)
     return f"{minutes // 60:02d}:{minutes % 60:02d}"
+
+
+def plot_mape_dims(
+    sweep: Sequence[dict[str, float]], *, chosen: int, mape_full: float, ax: Axes | None = None
+) -> tuple[Figure, Axes]:
+    """MAPE of the embedded distances against the projection dimension (paper Fig. 2-3)."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 4))
+    else:
+        fig = ax.figure  # type: ignore[assignment]
+    dims = [s["dims"] for s in sweep]
+    ax.plot(dims, [100 * s["mape"] for s in sweep], "o-", label="dims sweep (link subset)")
+    ax.plot([chosen], [100 * mape_full], "r*", ms=14, label=f"{chosen} dims, all links")
+    ax.axhline(5.0, color="0.6", ls="--", lw=1, label="paper: 5% at 18 dims")
+    ax.set_xlabel("projection dimension")
+    ax.set_ylabel("MAPE of pairwise distances (%)")
+    ax.legend()
+    fig.tight_layout()
+    return fig, ax
+
+
+def plot_partition(
+    graph: LinkGraph, link_region: np.ndarray, centres: np.ndarray, *, ax: Axes | None = None
+) -> tuple[Figure, Axes]:
+    """Links coloured by region, region centres marked (paper Fig. 4b)."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(9, 9))
+    else:
+        fig = ax.figure  # type: ignore[assignment]
+    palette = [plt.get_cmap(name)(i) for name in ("tab20", "tab20b", "tab20c") for i in range(20)]
+    keep = [i for i, s in enumerate(graph.shapes) if len(s) >= 2]
+    colours = [palette[int(link_region[i]) % len(palette)] for i in keep]
+    ax.add_collection(
+        LineCollection([graph.shapes[i] for i in keep], colors=colours, linewidths=1.2)
+    )
+    mid = graph.midpoints_m[centres]
+    ax.scatter(mid[:, 0], mid[:, 1], c="k", s=25, marker="x", zorder=5, label="region centres")
+    ax.autoscale()
+    ax.set_aspect("equal")
+    ax.set_title(f"network partition: {len(centres)} regions")
+    ax.legend(loc="lower left")
+    return fig, ax
+
+
+def plot_tt_vs_k(
+    comparison: Sequence[dict[str, Any]], *, ax: Axes | None = None
+) -> tuple[Figure, Axes]:
+    """Mean travel time to the region centre against the number of clusters (paper Fig. 5)."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 5))
+    else:
+        fig = ax.figure  # type: ignore[assignment]
+    series: dict[str, list[tuple[int, float]]] = {}
+    failed: dict[str, list[int]] = {}
+    for row in comparison:
+        name = f"{row['method']} ({row['space']})"
+        if row["mean_tt_to_center_s"] is None:
+            failed.setdefault(name, []).append(row["k"])
+        else:
+            series.setdefault(name, []).append((row["k"], row["mean_tt_to_center_s"]))
+    for name, points in series.items():
+        points.sort()
+        style = "r*" if name.startswith("dpgmm") else "o-"
+        ax.plot(
+            [k for k, _ in points],
+            [v for _, v in points],
+            style,
+            ms=12 if style == "r*" else 5,
+            label=name,
+        )
+    for name, ks in failed.items():
+        ax.plot(ks, [ax.get_ylim()[0]] * len(ks), "kx", label=f"{name}: fit failed")
+    ax.set_xlabel("number of clusters k")
+    ax.set_ylabel("mean travel time to region centre (s)")
+    ax.legend()
+    fig.tight_layout()
+    return fig, ax
+
+
+def plot_cluster_tt_hist(
+    per_cluster: dict[str, np.ndarray], *, ax: Axes | None = None
+) -> tuple[Figure, Axes]:
+    """Histogram of per-cluster mean travel time to centre at the DPGMM's K (paper Fig. 6)."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 5))
+    else:
+        fig = ax.figure  # type: ignore[assignment]
+    values = [v for v in per_cluster.values() if len(v)]
+    bins = list(np.linspace(min(v.min() for v in values), max(v.max() for v in values), 20))
+    for name, v in per_cluster.items():
+        ax.hist(v, bins=bins, alpha=0.5, label=f"{name}: std {np.std(v):.1f} s")
+    ax.set_xlabel("mean travel time to region centre, per cluster (s)")
+    ax.set_ylabel("clusters")
+    ax.legend()
+    fig.tight_layout()
+    return fig, ax

@@ -14,10 +14,11 @@ so sweeps alternate with split-merge moves (sequentially allocated, Dahl
 loops are compiled with numba.
 
 Data-driven defaults (used where a hyper-parameter is None): mu0 = data mean,
-kappa0 = 0.01 (a vague prior on the component mean), nu0 = d + 2, and psi0
-chosen so that the prior mean of a component covariance is the data
-covariance divided by `cov_shrink` (default 25: a component is much smaller
-than the whole data set).
+kappa0 = 0.01 (a vague prior on the component mean), nu0 = 2 (d + 2) (a
+moderately informative prior on the shape, so that points stacked on one link
+do not each get a component of their own), and psi0 chosen so that the prior
+mean of a component covariance is the data covariance divided by
+`cov_shrink` (default 5).
 """
 
 from __future__ import annotations
@@ -311,10 +312,10 @@ def log_marginal(points: Array, prior: NormalWishart) -> float:
 
 def default_prior(x: Array, *, kappa0: float | None = None, nu0: float | None = None,
                   mu0: Array | None = None, psi0: Array | None = None,
-                  cov_shrink: float = 25.0) -> NormalWishart:  # fmt: skip
+                  cov_shrink: float = 5.0) -> NormalWishart:  # fmt: skip
     """The data-driven defaults of the module docstring, for any hyper-parameter left None."""
     d = x.shape[1]
-    nu = float(d + 2) if nu0 is None else float(nu0)
+    nu = float(2 * (d + 2)) if nu0 is None else float(nu0)
     if psi0 is None:
         cov = np.atleast_2d(np.cov(x, rowvar=False)) + 1e-9 * np.eye(d)
         psi0 = cov / cov_shrink * (nu - d - 1.0)
@@ -338,7 +339,7 @@ class DPGMM:
 
     def __init__(
         self, *, alpha: float = 1.0, kappa0: float | None = None, nu0: float | None = None,
-        mu0: Array | None = None, psi0: Array | None = None, cov_shrink: float = 25.0,
+        mu0: Array | None = None, psi0: Array | None = None, cov_shrink: float = 5.0,
         n_sweeps: int = 30, split_merge: int = 150, init: str = "kmeans", n_init_clusters: int = 60,
         random_state: int | None = None,
     ) -> None:  # fmt: skip

@@ -1,0 +1,44 @@
+"""Scoring a partition (paper Fig. 5-6): travel time from trip locations to region centres."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.paths import TravelTimeOracle
+
+
+def centre_links(coords: NDArray[np.float64], means: NDArray[np.float64]) -> NDArray[np.int64]:
+    """For each cluster mean, the link whose coordinates are nearest it (same space)."""
+    d2 = (
+        np.einsum("ij,ij->i", means, means)[:, None]
+        - 2.0 * means @ coords.T
+        + np.einsum("ij,ij->i", coords, coords)[None, :]
+    )
+    return np.argmin(d2, axis=1).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class Score:
+    mean_tt_to_center_s: float  # over all trip locations
+    std_cluster_tt_s: float  # spread of the per-cluster means
+    per_cluster_s: NDArray[np.float64]  # mean per cluster (clusters with trip locations)
+
+
+def score_partition(
+    oracle: TravelTimeOracle,
+    point_links: NDArray[np.int64],
+    link_region: NDArray[np.int64],
+    centres: NDArray[np.int64],
+) -> Score:
+    """Mean travel time from each trip location (a link) to its region's centre link."""
+    regions = link_region[point_links]
+    # One reverse search per centre: the time from every link to it.
+    to_centre = oracle.to_links(centres)
+    tt = to_centre[regions, point_links]
+    if not np.all(np.isfinite(tt)):
+        raise ValueError("some trip location cannot reach its region's centre")
+    per_cluster = np.array([tt[regions == k].mean() for k in np.unique(regions)])
+    return Score(float(tt.mean()), float(per_cluster.std()), per_cluster)

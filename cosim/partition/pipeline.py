@@ -1,0 +1,237 @@
+"""`cosim partition`: shortest paths, MDS, DPGMM, regions and the comparison, in that order."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from cosim._io import atomic_path, ensure_output_dir, write_json_atomic
+from cosim.config import Config
+from cosim.demand.build import locations_file, network_file
+from cosim.demand.locations import build_clusters, read_locations
+from cosim.demand.synthetic import DIFFUSE, generate_trips
+from cosim.errors import CosimError, NetworkError
+from cosim.graph import LinkGraph, load_link_graph
+from cosim.partition.baselines import fit_baseline
+from cosim.partition.dpgmm import DPGMM
+from cosim.partition.evaluate import centre_links, score_partition
+from cosim.partition.mds import MDS, dims_sweep, mape, pick_dims, symmetrize
+from cosim.paths import TravelTimeOracle
+
+SWEEP_DIMS = [2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 24, 30]
+COMPARISON_K = [5, 10, 15, 20, 25, 30, 35, 40, 50]
+MAPE_PAIRS = 1_000_000
+
+
+@dataclass
+class PartitionResult:
+    graph: LinkGraph
+    summary: dict[str, Any]
+    link_region: NDArray[np.int64]
+    centres: NDArray[np.int64]
+    sweep: list[dict[str, float]]
+    comparison: list[dict[str, Any]]
+    per_cluster: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def _digest(*parts: object) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(repr(part).encode())
+    return h.hexdigest()[:20]
+
+
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _cached(path: Path, compute: Any) -> NDArray[Any]:
+    """np.load(path) if it exists, else compute() and save it atomically."""
+    if path.exists():
+        return np.load(path)
+    value = compute()
+    with atomic_path(path) as tmp, open(tmp, "wb") as stream:
+        np.save(stream, value)
+    return value
+
+
+def run_partition(
+    config: Config, *, network: Path | None = None, progress: bool = False
+) -> PartitionResult:
+    """The whole partition pipeline; nothing is written here."""
+    from cosim.traffic.background import cache_dir
+
+    seconds: dict[str, float] = {}
+    net_path = network or network_file(config)
+    graph = load_link_graph(net_path)
+    part = config.partition
+    cache = cache_dir() / "partition"
+    net_key = _file_digest(net_path)
+    stages = ["shortest paths", "dims sweep", "MDS", "DPGMM", "regions", "comparison"]
+    bar = tqdm(total=len(stages), desc="partition", unit="stage", disable=not progress)
+
+    def stage(name: str) -> float:
+        bar.set_description(name)
+        return time.perf_counter()
+
+    t = stage("shortest paths")
+    oracle_eq5 = TravelTimeOracle(graph, weighting="capacity")
+    raw = _cached(
+        cache / f"{_digest(net_key, 'eq5')}.apsp.npy", lambda: oracle_eq5.all_pairs(processes=None)
+    )
+    try:
+        distances = symmetrize(raw)
+    except ValueError as exc:
+        raise NetworkError(f"{net_path}: {exc}") from exc
+    seconds["shortest_paths"] = time.perf_counter() - t
+    bar.update()
+
+    t = stage("dims sweep")
+    sweep_n = min(part.sweep_links, graph.n_links)
+    sweep_dims = [m for m in SWEEP_DIMS if m < sweep_n - 1]
+    sweep_key = _digest(net_key, part.p, sweep_n, sweep_dims, part.seed)
+    sweep_arr = _cached(
+        cache / f"{sweep_key}.sweep.npy",
+        lambda: np.array([[pt.dims, pt.mape] for pt in dims_sweep(
+            distances, sweep_dims, p=part.p, sample_links=sweep_n, random_state=part.seed)]),
+    )  # fmt: skip
+    sweep = [{"dims": int(d), "mape": float(m)} for d, m in sweep_arr]
+    seconds["dims_sweep"] = time.perf_counter() - t
+    bar.update()
+
+    t = stage("MDS")
+    embedding = _cached(
+        cache / f"{_digest(net_key, part.dims, part.p)}.mds.npy",
+        lambda: MDS(part.dims, p=part.p).fit(distances).embedding_,
+    )
+    mds_mape, pairs = mape(distances, embedding, max_pairs=MAPE_PAIRS, random_state=part.seed)
+    seconds["mds"] = time.perf_counter() - t
+    bar.update()
+
+    t = stage("DPGMM")
+    point_links, labels_true = _trip_ends(config, graph)
+    model = DPGMM(alpha=part.alpha, n_sweeps=part.sweeps, random_state=part.seed).fit(
+        embedding[point_links]
+    )
+    seconds["dpgmm"] = time.perf_counter() - t
+    bar.update()
+
+    t = stage("regions")
+    link_region = model.predict(embedding)
+    used = np.unique(link_region)
+    link_region = np.searchsorted(used, link_region)  # regions without links are dropped
+    centres = centre_links(embedding, model.means_[used])
+    seconds["regions"] = time.perf_counter() - t
+    bar.update()
+
+    t = stage("comparison")
+    travel = TravelTimeOracle(graph)
+    dp_score = score_partition(travel, point_links, link_region, centres)
+    k_dp = int(used.size)
+    comparison: list[dict[str, Any]] = [
+        {"method": "dpgmm", "space": "mds", "k": k_dp, "status": "ok",
+         "mean_tt_to_center_s": dp_score.mean_tt_to_center_s,
+         "std_cluster_tt_s": dp_score.std_cluster_tt_s}
+    ]  # fmt: skip
+    per_cluster = {"dpgmm/mds": dp_score.per_cluster_s}
+    cartesian = graph.midpoints_m
+    spaces = {"mds": embedding, "cartesian": cartesian}
+    for k in sorted({k for k in COMPARISON_K if k < point_links.size // 10} | {k_dp}):
+        for method, space in (("gmm", "mds"), ("kmeans", "cartesian"), ("gmm", "cartesian")):
+            coords = spaces[space]
+            fit = fit_baseline(method, coords[point_links], coords, k, random_state=part.seed)
+            row: dict[str, Any] = {"method": method, "space": space, "k": k, "status": fit.status}
+            if fit.status == "ok":
+                score = score_partition(travel, point_links, fit.link_region, fit.centres)
+                row |= {"mean_tt_to_center_s": score.mean_tt_to_center_s,
+                        "std_cluster_tt_s": score.std_cluster_tt_s}  # fmt: skip
+                if k == k_dp:
+                    per_cluster[f"{method}/{space}"] = score.per_cluster_s
+            else:
+                row |= {"mean_tt_to_center_s": None, "std_cluster_tt_s": None}
+            comparison.append(row)
+    seconds["comparison"] = time.perf_counter() - t
+    bar.update()
+    bar.close()
+
+    from sklearn.metrics import adjusted_rand_score
+
+    located = labels_true != DIFFUSE
+    summary = {
+        "n_links": graph.n_links,
+        "network": str(net_path),
+        "points": int(point_links.size),
+        "mds": {
+            "p": part.p, "dims": part.dims, "mape": mds_mape, "mape_pairs": pairs,
+            "per_dims": sweep, "sweep_links": min(part.sweep_links, graph.n_links),
+            "dims_where_mape_stops_improving": pick_dims_from(sweep),
+        },
+        "dpgmm": {
+            "n_clusters": k_dp, "components": model.n_clusters_, "sweeps": part.sweeps,
+            "seconds": round(seconds["dpgmm"], 2), "alpha": part.alpha,
+            "split_merge_accepted": model.split_merge_accepted_,
+            "trace": model.trace_,
+            # Agreement with the locations the trip ends were drawn from (diffuse ends left out).
+            "ari_vs_locations": float(
+                adjusted_rand_score(labels_true[located], model.labels_[located])
+            ),
+        },
+        "comparison": comparison,
+        "seconds": {k: round(v, 2) for k, v in seconds.items()},
+    }  # fmt: skip
+    return PartitionResult(
+        graph, summary, link_region, centres, sweep, comparison, per_cluster, seconds
+    )
+
+
+def pick_dims_from(sweep: list[dict[str, float]]) -> int:
+    from cosim.partition.mds import SweepPoint
+
+    return pick_dims([SweepPoint(int(s["dims"]), s["mape"], 0.0) for s in sweep])
+
+
+def _trip_ends(config: Config, graph: LinkGraph) -> tuple[NDArray[np.int64], NDArray[np.str_]]:
+    """A random sample of `partition.points` trip ends of the scenario's demand, with labels."""
+    locations = locations_file(config, Path(graph.source))
+    clusters = [] if locations is None else build_clusters(graph, read_locations(locations, graph))
+    trips = generate_trips(graph, clusters, config.demand)
+    links = np.concatenate([trips.origin, trips.destination])
+    labels = np.concatenate([trips.origin_label, trips.destination_label])
+    if links.size < 2:
+        raise CosimError("the demand has no trip ends to partition")
+    rng = np.random.default_rng(config.partition.seed)
+    pick = rng.choice(links.size, size=min(config.partition.points, links.size), replace=False)
+    return links[pick], labels[pick]
+
+
+def write_partition(result: PartitionResult, out_dir: str | Path) -> None:
+    """partition.json, regions.csv and the figures into `out_dir`."""
+    from cosim import plots
+
+    out = ensure_output_dir(out_dir)
+    with atomic_path(out / "regions.csv") as tmp, open(tmp, "w", newline="") as stream:
+        writer = csv.writer(stream, lineterminator="\n")
+        writer.writerow(["link_id", "region"])
+        for lid, region in zip(result.graph.link_ids, result.link_region, strict=True):
+            writer.writerow([lid, int(region)])
+    write_json_atomic(out / "partition.json", result.summary)
+    figures = ensure_output_dir(out / "figures")
+    drawings = {
+        "mape_vs_dims.png": plots.plot_mape_dims(result.sweep, chosen=result.summary["mds"]["dims"],
+                                                 mape_full=result.summary["mds"]["mape"]),
+        "partition_map.png": plots.plot_partition(result.graph, result.link_region, result.centres),
+        "tt_to_centre_vs_k.png": plots.plot_tt_vs_k(result.comparison),
+        "cluster_tt_hist.png": plots.plot_cluster_tt_hist(result.per_cluster),
+    }  # fmt: skip
+    for name, (fig, _) in drawings.items():
+        with atomic_path(figures / name) as tmp:
+            fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
