@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from cosim._io import atomic_path, ensure_output_dir, write_json_atomic
+from cosim._io import atomic_path, ensure_output_dir, file_digest, write_json_atomic
 from cosim.config import Config
 from cosim.demand.build import locations_file, network_file
 from cosim.demand.locations import build_clusters, read_locations
@@ -23,7 +23,7 @@ from cosim.graph import LinkGraph, load_link_graph
 from cosim.partition.baselines import fit_baseline
 from cosim.partition.dpgmm import DPGMM
 from cosim.partition.evaluate import centre_links, score_partition
-from cosim.partition.mds import MDS, dims_sweep, mape, pick_dims, symmetrize
+from cosim.partition.mds import MDS, SweepPoint, dims_sweep, mape, pick_dims, symmetrize
 from cosim.paths import TravelTimeOracle
 
 SWEEP_DIMS = [2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 24, 30]
@@ -50,10 +50,6 @@ def _digest(*parts: object) -> str:
     return h.hexdigest()[:20]
 
 
-def _file_digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _cached(path: Path, compute: Any) -> NDArray[Any]:
     """np.load(path) if it exists, else compute() and save it atomically."""
     if path.exists():
@@ -75,7 +71,7 @@ def run_partition(
     graph = load_link_graph(net_path)
     part = config.partition
     cache = cache_dir() / "partition"
-    net_key = _file_digest(net_path)
+    net_key = file_digest(net_path)
     stages = ["shortest paths", "dims sweep", "MDS", "DPGMM", "regions", "comparison"]
     bar = tqdm(total=len(stages), desc="partition", unit="stage", disable=not progress)
 
@@ -173,7 +169,9 @@ def run_partition(
         "mds": {
             "p": part.p, "dims": part.dims, "mape": mds_mape, "mape_pairs": pairs,
             "per_dims": sweep, "sweep_links": min(part.sweep_links, graph.n_links),
-            "dims_where_mape_stops_improving": pick_dims_from(sweep),
+            "dims_where_mape_stops_improving": pick_dims(
+                [SweepPoint(int(row["dims"]), row["mape"], 0.0) for row in sweep]
+            ),
         },
         "dpgmm": {
             "n_clusters": k_dp, "components": model.n_clusters_, "sweeps": part.sweeps,
@@ -191,12 +189,6 @@ def run_partition(
     return PartitionResult(
         graph, summary, link_region, centres, sweep, comparison, per_cluster, seconds
     )
-
-
-def pick_dims_from(sweep: list[dict[str, float]]) -> int:
-    from cosim.partition.mds import SweepPoint
-
-    return pick_dims([SweepPoint(int(s["dims"]), s["mape"], 0.0) for s in sweep])
 
 
 def _trip_ends(config: Config, graph: LinkGraph) -> tuple[NDArray[np.int64], NDArray[np.str_]]:

@@ -18,7 +18,7 @@ import tempfile
 from pathlib import Path
 
 from cosim import __version__
-from cosim._io import atomic_path
+from cosim._io import atomic_path, file_digest
 from cosim.demand.synthetic import Trips
 from cosim.errors import NetworkError
 from cosim.graph import LinkGraph
@@ -60,7 +60,7 @@ def routed_background(trips: Trips, graph: LinkGraph, net_path: Path) -> tuple[P
     key = hashlib.sha256()
     # The thread count is left out: it changes the machine's speed, not the routes.
     for part in (
-        _file_digest(net_path),
+        file_digest(net_path),
         text,
         " ".join(ROUTER_OPTIONS),
         __version__,
@@ -90,11 +90,3 @@ def count_vehicles(route_file: Path) -> int:
     """Number of ``<vehicle`` elements in a (gzipped) route file."""
     with gzip.open(route_file, "rt", encoding="utf-8") as stream:
         return sum(line.lstrip().startswith("<vehicle ") for line in stream)
-
-
-def _file_digest(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        for chunk in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
