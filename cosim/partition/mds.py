@@ -69,21 +69,32 @@ def objective(
 ) -> tuple[float, NDArray[np.float64]]:
     """Eq. 1 and its gradient with respect to X, summed over all ordered pairs."""
     d = np.asarray(distances)
-    dp = d**p if p != 1 else d
-    denom = float(np.sum(np.square(dp, dtype=np.float64)))
-    xf = x.astype(d.dtype, copy=False)
+    target = d**p if p != 1 else d
+    return _objective(x, target, float(np.sum(np.square(target, dtype=np.float64))), p)
+
+
+def _objective(
+    x: NDArray[np.float64], target: Matrix, denom: float, p: float
+) -> tuple[float, NDArray[np.float64]]:
+    """Eq. 1 given the fixed d^p matrix and its squared sum (computed once per fit)."""
+    xf = x.astype(target.dtype, copy=False)
     sq = np.einsum("ij,ij->i", xf, xf)
-    e = sq[:, None] + sq[None, :] - 2.0 * (xf @ xf.T)
+    # |x_i - x_j|^2 = r_i + r_j - 2 x_i.x_j, built in place to spare n x n temporaries
+    e = xf @ xf.T
+    e *= -2.0
+    e += sq[:, None]
+    e += sq[None, :]
     np.maximum(e, 0.0, out=e)
     if p == 2:
-        resid = dp - e
-        weight = resid
+        weight = np.subtract(target, e, out=e)  # the residual is the gradient's weight
+        value = float(np.einsum("ij,ij->i", weight, weight).sum(dtype=np.float64)) / denom
     else:
-        delta = np.sqrt(e)
-        resid = dp - delta**p
+        delta = np.sqrt(e, out=e)
         with np.errstate(divide="ignore", invalid="ignore"):
-            weight = resid * np.where(delta > 0, delta ** (p - 2), 0.0)
-    value = float(np.sum(np.square(resid, dtype=np.float64)) / denom)
+            scale = np.where(delta > 0, delta ** (p - 2), 0.0).astype(target.dtype)
+        resid = target - delta**p
+        value = float(np.einsum("ij,ij->i", resid, resid).sum(dtype=np.float64)) / denom
+        weight = resid * scale
     # dJ/dx_k = -4 p sum_j W_kj (x_k - x_j) / S, W symmetric.
     grad = -4.0 * p * (weight.sum(axis=1)[:, None] * xf - weight @ xf) / denom
     return value, grad.astype(np.float64)
@@ -162,8 +173,11 @@ class MDS:
         shape = start.shape
         history: list[float] = []
 
+        target = unit**self.p if self.p != 1 else unit
+        denom = float(np.sum(np.square(target, dtype=np.float64)))
+
         def fun(flat: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
-            value, grad = objective(flat.reshape(shape), unit, self.p)
+            value, grad = _objective(flat.reshape(shape), target, denom, self.p)
             history.append(value)
             return value, grad.ravel()
 
