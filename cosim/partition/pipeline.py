@@ -63,7 +63,7 @@ def _cached(path: Path, compute: Any) -> NDArray[Any]:
 def run_partition(
     config: Config, *, network: Path | None = None, progress: bool = False
 ) -> PartitionResult:
-    """The whole partition pipeline; nothing is written here."""
+    """The whole partition pipeline; it writes only its caches (see `write_partition`)."""
     from cosim.traffic.background import cache_dir
 
     seconds: dict[str, float] = {}
