@@ -25,6 +25,13 @@ if TYPE_CHECKING:
     from cosim.traffic.speeds import SpeedSample
 
 
+def _figure(ax: Axes | None, size: tuple[float, float]) -> tuple[Figure, Axes]:
+    """The given axes and their figure, or a new figure of `size` inches."""
+    if ax is None:
+        return plt.subplots(figsize=size)
+    return ax.figure, ax  # type: ignore[return-value]
+
+
 def plot_network(
     graph: LinkGraph,
     *,
@@ -35,10 +42,7 @@ def plot_network(
     ax: Axes | None = None,
 ) -> tuple[Figure, Axes]:
     """Map of the links coloured by `values` (default: speed limit), width by lanes."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(9, 9))
-    else:
-        fig = ax.figure  # type: ignore[assignment]
+    fig, ax = _figure(ax, (9, 9))
     colour = graph.speed_limit_mps if values is None else np.asarray(values)
     segments = [shape for shape in graph.shapes if len(shape) >= 2]
     keep = [i for i, shape in enumerate(graph.shapes) if len(shape) >= 2]
@@ -95,10 +99,7 @@ def plot_speed_series(
     samples: Sequence[SpeedSample], *, ax: Axes | None = None
 ) -> tuple[Figure, Axes]:
     """Network mean speed ratio and vehicles in the network over time."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(9, 4))
-    else:
-        fig = ax.figure  # type: ignore[assignment]
+    fig, ax = _figure(ax, (9, 4))
     t_h = np.array([s.t_s for s in samples]) / 3600.0
     ax.plot(t_h, [s.speed_ratio for s in samples], color="tab:blue")
     ax.xaxis.set_major_formatter(FuncFormatter(_clock))
@@ -122,10 +123,7 @@ def plot_mape_dims(
     sweep: Sequence[dict[str, float]], *, chosen: int, mape_full: float, ax: Axes | None = None
 ) -> tuple[Figure, Axes]:
     """MAPE of the embedded distances against the projection dimension (paper Fig. 2-3)."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(7, 4))
-    else:
-        fig = ax.figure  # type: ignore[assignment]
+    fig, ax = _figure(ax, (7, 4))
     dims = [s["dims"] for s in sweep]
     ax.plot(dims, [100 * s["mape"] for s in sweep], "o-", label="dims sweep (link subset)")
     ax.plot([chosen], [100 * mape_full], "r*", ms=14, label=f"{chosen} dims, all links")
@@ -141,10 +139,7 @@ def plot_partition(
     graph: LinkGraph, link_region: np.ndarray, centres: np.ndarray, *, ax: Axes | None = None
 ) -> tuple[Figure, Axes]:
     """Links coloured by region, region centres marked (paper Fig. 4b)."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(9, 9))
-    else:
-        fig = ax.figure  # type: ignore[assignment]
+    fig, ax = _figure(ax, (9, 9))
     palette = [plt.get_cmap(name)(i) for name in ("tab20", "tab20b", "tab20c") for i in range(20)]
     keep = [i for i, s in enumerate(graph.shapes) if len(s) >= 2]
     colours = [palette[int(link_region[i]) % len(palette)] for i in keep]
@@ -164,10 +159,7 @@ def plot_tt_vs_k(
     comparison: Sequence[dict[str, Any]], *, ax: Axes | None = None
 ) -> tuple[Figure, Axes]:
     """Mean travel time to the region centre against the number of clusters (paper Fig. 5)."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 5))
-    else:
-        fig = ax.figure  # type: ignore[assignment]
+    fig, ax = _figure(ax, (8, 5))
     series: dict[str, list[tuple[int, float]]] = {}
     failed: dict[str, list[int]] = {}
     for row in comparison:
@@ -199,10 +191,7 @@ def plot_cluster_tt_hist(
     per_cluster: dict[str, np.ndarray], *, ax: Axes | None = None
 ) -> tuple[Figure, Axes]:
     """Histogram of per-cluster mean travel time to centre at the DPGMM's K (paper Fig. 6)."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 5))
-    else:
-        fig = ax.figure  # type: ignore[assignment]
+    fig, ax = _figure(ax, (8, 5))
     values = [v for v in per_cluster.values() if len(v)]
     bins = list(np.linspace(min(v.min() for v in values), max(v.max() for v in values), 20))
     for name, v in per_cluster.items():

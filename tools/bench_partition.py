@@ -19,23 +19,17 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import resource
 import sys
 import tempfile
 import time
 from pathlib import Path
-from queue import Empty
 from typing import Any
+
+from _bench import peak_rss_mb, run_fresh
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_INPUT = ROOT.parent / "shared" / "data" / "annarbor" / "annarbor_city.osm.xml.gz"
 LOCATIONS = ROOT / "networks" / "annarbor" / "locations.csv"
-
-
-def _peak_rss_mb() -> float:
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(own, children) / 1024.0
 
 
 def _setup(net: str, overrides: list[str]) -> tuple[Any, Any, Any]:
@@ -71,7 +65,7 @@ def _ours(net: str, overrides: list[str], queue: mp.Queue) -> None:
     )
     seconds["dpgmm"] = time.perf_counter() - t
     queue.put({
-        "seconds": seconds, "peak_rss_mb": _peak_rss_mb(),
+        "seconds": seconds, "peak_rss_mb": peak_rss_mb(),
         "mape": mape(distances, mds.embedding_)[0], "k": model.n_clusters_, "dims": part.dims,
         "fitted_points": mds.embedding_[points],
     })  # fmt: skip
@@ -88,7 +82,7 @@ def _smacof(net: str, overrides: list[str], queue: mp.Queue) -> None:
     t = time.perf_counter()
     embedding, _ = smacof(distances, metric=True, n_components=config.partition.dims, init=start,
                           n_init=1, random_state=0)  # fmt: skip
-    queue.put({"seconds": time.perf_counter() - t, "peak_rss_mb": _peak_rss_mb(),
+    queue.put({"seconds": time.perf_counter() - t, "peak_rss_mb": peak_rss_mb(),
                "mape": mape(distances, embedding)[0]})  # fmt: skip
 
 
@@ -101,25 +95,7 @@ def _bgm(points: Any, k: int, queue: mp.Queue) -> None:
         n_components=2 * k, weight_concentration_prior_type="dirichlet_process", random_state=0
     ).fit(points)
     used = int(np.unique(model.predict(points)).size)
-    queue.put({"seconds": time.perf_counter() - t, "peak_rss_mb": _peak_rss_mb(), "k": used})
-
-
-def _run(target: Any, *args: Any) -> dict[str, Any]:
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=target, args=(*args, queue))
-    proc.start()
-    while True:  # a child that dies never answers: do not wait for it forever
-        try:
-            result = queue.get(timeout=5)
-            break
-        except Empty:
-            if not proc.is_alive():
-                raise RuntimeError(
-                    f"{target.__name__} died with exit code {proc.exitcode}"
-                ) from None
-    proc.join()
-    return result
+    queue.put({"seconds": time.perf_counter() - t, "peak_rss_mb": peak_rss_mb(), "k": used})
 
 
 def main() -> int:
@@ -137,10 +113,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-partition-") as tmp:
         summary = import_network(args.input, tmp)
         net = str(Path(tmp) / "network.net.xml.gz")
-        ours = _run(_ours, net, args.set)
-        peer_mds = _run(_smacof, net, args.set)
+        ours = run_fresh(_ours, net, args.set)
+        peer_mds = run_fresh(_smacof, net, args.set)
         # The mixture peer gets the points our DPGMM was fitted on, in our embedding.
-        peer_mix = _run(_bgm, ours["fitted_points"], ours["k"])
+        peer_mix = run_fresh(_bgm, ours["fitted_points"], ours["k"])
     total = sum(ours["seconds"].values())
     print(json.dumps({
         "bench": "partition", "network": args.input.name, "links": summary["n_links"],

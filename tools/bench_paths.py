@@ -13,24 +13,17 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import resource
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from _bench import peak_rss_mb, run_fresh
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_INPUT = ROOT.parent / "shared" / "data" / "annarbor" / "annarbor_city.osm.xml.gz"
 SAMPLE_STEP = 97  # every 97th row is compared between ours and the peer
-
-
-def _peak_rss_mb() -> float:
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(own, children) / 1024.0  # ru_maxrss is in KiB on Linux
 
 
 def _ours(net: str, processes: int, queue: mp.Queue) -> None:
@@ -42,7 +35,7 @@ def _ours(net: str, processes: int, queue: mp.Queue) -> None:
     matrix = oracle.all_pairs(processes=processes)
     seconds = time.perf_counter() - start
     sample = matrix[::SAMPLE_STEP]
-    queue.put({"seconds": seconds, "peak_rss_mb": _peak_rss_mb(), "sample": sample})
+    queue.put({"seconds": seconds, "peak_rss_mb": peak_rss_mb(), "sample": sample})
 
 
 def _peer(net: str, queue: mp.Queue) -> None:
@@ -56,17 +49,7 @@ def _peer(net: str, queue: mp.Queue) -> None:
     full = dijkstra(matrix, directed=True)
     seconds = time.perf_counter() - start
     sample = full[::SAMPLE_STEP]
-    queue.put({"seconds": seconds, "peak_rss_mb": _peak_rss_mb(), "sample": sample})
-
-
-def _run(target: Any, *args: Any) -> dict[str, Any]:
-    ctx = mp.get_context("spawn")  # a fresh interpreter: its peak memory is this run's alone
-    queue = ctx.Queue()
-    proc = ctx.Process(target=target, args=(*args, queue))
-    proc.start()
-    result = queue.get()
-    proc.join()
-    return result
+    queue.put({"seconds": seconds, "peak_rss_mb": peak_rss_mb(), "sample": sample})
 
 
 def main() -> int:
@@ -87,8 +70,8 @@ def main() -> int:
         import_s = time.perf_counter() - start
         net = str(Path(tmp) / "network.net.xml.gz")
         graph = load_link_graph(net)
-        ours = _run(_ours, net, args.processes)
-        peer = _run(_peer, net)
+        ours = run_fresh(_ours, net, args.processes)
+        peer = run_fresh(_peer, net)
     finite = np.isfinite(peer["sample"])
     agree = bool(np.array_equal(finite, np.isfinite(ours["sample"]))) and bool(
         np.allclose(ours["sample"][finite], peer["sample"][finite], rtol=1e-6)
