@@ -87,6 +87,10 @@ class PartitionConfig:
     sweep_links: int = 1000  # links of the dims sweep (MAPE vs dims on a random subset)
     alpha: float = 1.0  # the DPGMM's concentration
     sweeps: int = 30
+    # Prior mean of a component's covariance = the trip ends' covariance / cov_shrink.
+    cov_shrink: float = 20.0
+    # Components with fewer trip ends than this are sampler leftovers, not regions.
+    min_region_points: int = 20
 
 
 @dataclass(frozen=True)
@@ -164,6 +168,7 @@ _POSITIVE = {
     ("dispatch", "max_delay_s"), ("dispatch", "reject_after_s"), ("partition", "dims"),
     ("sim", "duration_s"), ("partition", "points"), ("partition", "sweep_links"),
     ("partition", "alpha"), ("partition", "sweeps"), ("partition", "p"),
+    ("partition", "cov_shrink"), ("partition", "min_region_points"),
 }  # fmt: skip
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("dispatch", "w_r"),

@@ -34,9 +34,8 @@ def fit_baseline(
     """Fit `method` ("kmeans" or "gmm") with k clusters on `points`; regions for every link."""
     if method == "kmeans":
         model = KMeans(k, n_init=4, random_state=random_state).fit(points)
-        return Partition(
-            model.predict(link_coords), centre_links(link_coords, model.cluster_centers_), "ok"
-        )
+        regions = model.predict(link_coords)
+        return Partition(regions, centre_links(link_coords, model.cluster_centers_, regions), "ok")
     if method != "gmm":
         raise ValueError(f"unknown baseline {method!r}")
     try:
@@ -55,4 +54,5 @@ def fit_baseline(
         if condition < ILL_CONDITIONED
         else f"ill-conditioned covariance (condition {condition:.1e})"
     )
-    return Partition(gmm.predict(link_coords), centre_links(link_coords, gmm.means_), status)
+    regions = gmm.predict(link_coords)
+    return Partition(regions, centre_links(link_coords, gmm.means_, regions), status)

@@ -18,7 +18,8 @@ kappa0 = 0.01 (a vague prior on the component mean), nu0 = 2 (d + 2) (a
 moderately informative prior on the shape, so that points stacked on one link
 do not each get a component of their own), and psi0 chosen so that the prior
 mean of a component covariance is the data covariance divided by
-`cov_shrink` (default 5).
+`cov_shrink` (default 20: a component is expected to span about a fifth of the
+data in each direction; smaller values give fewer, broader regions).
 """
 
 from __future__ import annotations
@@ -312,7 +313,7 @@ def log_marginal(points: Array, prior: NormalWishart) -> float:
 
 def default_prior(x: Array, *, kappa0: float | None = None, nu0: float | None = None,
                   mu0: Array | None = None, psi0: Array | None = None,
-                  cov_shrink: float = 5.0) -> NormalWishart:  # fmt: skip
+                  cov_shrink: float = 20.0) -> NormalWishart:  # fmt: skip
     """The data-driven defaults of the module docstring, for any hyper-parameter left None."""
     d = x.shape[1]
     nu = float(2 * (d + 2)) if nu0 is None else float(nu0)
@@ -339,7 +340,7 @@ class DPGMM:
 
     def __init__(
         self, *, alpha: float = 1.0, kappa0: float | None = None, nu0: float | None = None,
-        mu0: Array | None = None, psi0: Array | None = None, cov_shrink: float = 5.0,
+        mu0: Array | None = None, psi0: Array | None = None, cov_shrink: float = 20.0,
         n_sweeps: int = 30, split_merge: int = 150, init: str = "kmeans", n_init_clusters: int = 60,
         random_state: int | None = None,
     ) -> None:  # fmt: skip

@@ -10,13 +10,24 @@ from numpy.typing import NDArray
 from cosim.paths import TravelTimeOracle
 
 
-def centre_links(coords: NDArray[np.float64], means: NDArray[np.float64]) -> NDArray[np.int64]:
-    """For each cluster mean, the link whose coordinates are nearest it (same space)."""
+def centre_links(
+    coords: NDArray[np.float64],
+    means: NDArray[np.float64],
+    link_region: NDArray[np.int64] | None = None,
+) -> NDArray[np.int64]:
+    """For each cluster mean, the link whose coordinates are nearest it (same space).
+
+    With `link_region`, only the cluster's own links are candidates, so that a
+    centre always lies in its region (the nearest link overall may not).
+    """
     d2 = (
         np.einsum("ij,ij->i", means, means)[:, None]
         - 2.0 * means @ coords.T
         + np.einsum("ij,ij->i", coords, coords)[None, :]
     )
+    if link_region is not None:
+        own = link_region[None, :] == np.arange(means.shape[0])[:, None]
+        d2 = np.where(own | ~own.any(axis=1, keepdims=True), d2, np.inf)
     return np.argmin(d2, axis=1).astype(np.int64)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,9 @@ from cosim.paths import TravelTimeOracle
 SWEEP_DIMS = [2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 24, 30]
 COMPARISON_K = [5, 10, 15, 20, 25, 30, 35, 40, 50]
 MAPE_PAIRS = 1_000_000
+# Part of every cache key: bump it when a change to the shortest paths, the dims sweep or
+# the MDS would change what they compute, so that stale caches are not read back.
+CACHE_VERSION = 1
 
 
 @dataclass
@@ -44,7 +48,7 @@ class PartitionResult:
 
 
 def _digest(*parts: object) -> str:
-    h = hashlib.sha256()
+    h = hashlib.sha256(f"cosim-partition-{CACHE_VERSION}".encode())
     for part in parts:
         h.update(repr(part).encode())
     return h.hexdigest()[:20]
@@ -61,9 +65,17 @@ def _cached(path: Path, compute: Any) -> NDArray[Any]:
 
 
 def run_partition(
-    config: Config, *, network: Path | None = None, progress: bool = False
+    config: Config,
+    *,
+    network: Path | None = None,
+    progress: bool = False,
+    comparison_k: Sequence[int] = COMPARISON_K,
 ) -> PartitionResult:
-    """The whole partition pipeline; it writes only its caches (see `write_partition`)."""
+    """The whole partition pipeline; it writes only its caches (see `write_partition`).
+
+    The baselines are fitted for every k of `comparison_k` below a tenth of the
+    points, and always at the DPGMM's K.
+    """
     from cosim.traffic.background import cache_dir
 
     seconds: dict[str, float] = {}
@@ -115,17 +127,23 @@ def run_partition(
 
     t = stage("DPGMM")
     point_links, labels_true = _trip_ends(config, graph)
-    model = DPGMM(alpha=part.alpha, n_sweeps=part.sweeps, random_state=part.seed).fit(
-        embedding[point_links]
-    )
+    model = DPGMM(
+        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
+    ).fit(embedding[point_links])
     seconds["dpgmm"] = time.perf_counter() - t
     bar.update()
 
     t = stage("regions")
-    link_region = model.predict(embedding)
+    # A component holding a handful of outlying trip ends would claim links as a region of
+    # its own and count towards K; such components take no part in the region assignment.
+    log_pred = model.log_predictive(embedding)
+    big = model.counts_ >= part.min_region_points
+    if not big.any():
+        big = model.counts_ == model.counts_.max()
+    link_region = np.argmax(np.where(big, log_pred, -np.inf), axis=1)
     used = np.unique(link_region)
     link_region = np.searchsorted(used, link_region)  # regions without links are dropped
-    centres = centre_links(embedding, model.means_[used])
+    centres = centre_links(embedding, model.means_[used], link_region)
     seconds["regions"] = time.perf_counter() - t
     bar.update()
 
@@ -141,7 +159,7 @@ def run_partition(
     per_cluster = {"dpgmm/mds": dp_score.per_cluster_s}
     cartesian = graph.midpoints_m
     spaces = {"mds": embedding, "cartesian": cartesian}
-    for k in sorted({k for k in COMPARISON_K if k < point_links.size // 10} | {k_dp}):
+    for k in sorted({k for k in comparison_k if k < point_links.size // 10} | {k_dp}):
         for method, space in (("gmm", "mds"), ("kmeans", "cartesian"), ("gmm", "cartesian")):
             coords = spaces[space]
             fit = fit_baseline(method, coords[point_links], coords, k, random_state=part.seed)
@@ -176,6 +194,7 @@ def run_partition(
         "dpgmm": {
             "n_clusters": k_dp, "components": model.n_clusters_, "sweeps": part.sweeps,
             "seconds": round(seconds["dpgmm"], 2), "alpha": part.alpha,
+            "cov_shrink": part.cov_shrink, "min_region_points": part.min_region_points,
             "split_merge_accepted": model.split_merge_accepted_,
             "trace": model.trace_,
             # Agreement with the locations the trip ends were drawn from (diffuse ends left out).

@@ -1,0 +1,296 @@
+"""The cheapest feasible order of one vehicle's pickups and dropoffs (exact).
+
+Dynamic programming over states (stops visited, last stop); the visited set
+fixes who has been served and who is on board. The limits of a passenger
+picked up inside the plan depend on when that happened, so a state keeps a
+small Pareto set of labels (time, cost, pickup times) instead of one value:
+
+- travel times are deterministic and there is no waiting, so two labels of a
+  state that follow the same remaining stops keep their time difference;
+- with m dropoffs left, label A is never worse than label B when
+  t_A <= t_B (fixed deadlines), c_A + m t_A <= c_B + m t_B (final cost), and
+  every passenger picked up in the plan and still on board has at least as
+  much ride slack left under A (pickup_A - t_A >= pickup_B - t_B).
+
+Labels that no label of their state dominates survive; the cheapest complete
+label is optimal. A look-ahead drops a label as soon as some remaining stop
+cannot be reached by its deadline even directly (the triangle inequality holds
+for shortest-path times). The kernel is compiled with numba: trip enumeration
+calls it thousands of times per epoch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from cosim.dispatch.model import Onboard, Request, Stop, Vehicle
+
+PICKUP, DROPOFF = 0, 1
+MAX_STOPS = 16  # states are bit masks over the stops
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One vehicle and a set of new requests as arrays (see `build_problem`)."""
+
+    t0_s: float  # when the vehicle is at the end of its current link
+    leg_s: NDArray[np.float64]  # (1 + S, 1 + S): node 0 is the vehicle, node s + 1 is stop s
+    kind: NDArray[np.int64]  # per stop: PICKUP or DROPOFF
+    pax: NDArray[np.int64]  # per stop: passenger index
+    onboard: NDArray[np.bool_]  # per passenger
+    pick_deadline_s: NDArray[np.float64]
+    ride_limit_s: NDArray[np.float64]
+    drop_deadline_s: NDArray[np.float64]  # fixed, for passengers already on board
+    cost_base_s: NDArray[np.float64]
+    pick_stop: NDArray[np.int64]  # per passenger: its pickup stop, -1 if on board
+    capacity: int
+    links: NDArray[np.int64]  # per stop
+    request_ids: tuple[str, ...]  # per passenger
+
+
+@dataclass(frozen=True)
+class Route:
+    cost_s: float  # sum over passengers of wait + delay
+    order: NDArray[np.int64]  # stop indices in visiting order
+    times_s: NDArray[np.float64]  # arrival at each stop of `order`
+
+
+def stop_links(vehicle: Vehicle, requests: Sequence[Request]) -> NDArray[np.int64]:
+    """The links of the stops of `build_problem`, in its stop order."""
+    links = [p.request.destination for p in vehicle.onboard]
+    for r in requests:
+        links += [r.origin, r.destination]
+    return np.asarray(links, dtype=np.int64)
+
+
+def build_problem(
+    vehicle: Vehicle, requests: Sequence[Request], t_now_s: float, leg_s: NDArray[np.float64]
+) -> Problem:
+    """Stops: the onboard passengers' dropoffs, then each request's pickup and dropoff.
+
+    `leg_s` is the (1 + S, 1 + S) matrix of travel times between the vehicle's
+    link (node 0) and the links of `stop_links(vehicle, requests)`.
+    """
+    onboard: tuple[Onboard, ...] = vehicle.onboard
+    n_on, n_new = len(onboard), len(requests)
+    kind = np.array([DROPOFF] * n_on + [PICKUP, DROPOFF] * n_new, dtype=np.int64)
+    pax = np.array(list(range(n_on)) + [n_on + i for i in range(n_new) for _ in (0, 1)],
+                   dtype=np.int64)  # fmt: skip
+    inf = np.inf
+    return Problem(
+        t0_s=t_now_s + vehicle.remaining_s,
+        leg_s=leg_s,
+        kind=kind,
+        pax=pax,
+        onboard=np.array([True] * n_on + [False] * n_new, dtype=np.bool_),
+        pick_deadline_s=np.array([inf] * n_on + [r.latest_pickup_s for r in requests]),
+        ride_limit_s=np.array([inf] * n_on + [r.max_ride_s for r in requests]),
+        drop_deadline_s=np.array([p.deadline_s for p in onboard] + [inf] * n_new),
+        cost_base_s=np.array(
+            [p.request.cost_base_s for p in onboard] + [r.cost_base_s for r in requests]
+        ),
+        pick_stop=np.array([-1] * n_on + [n_on + 2 * i for i in range(n_new)], dtype=np.int64),
+        capacity=vehicle.capacity,
+        links=stop_links(vehicle, requests),
+        request_ids=tuple(p.request.id for p in onboard) + tuple(r.id for r in requests),
+    )
+
+
+def solve(problem: Problem) -> Route | None:
+    """The cheapest feasible visiting order, or None if there is none."""
+    if problem.kind.size > MAX_STOPS:
+        raise ValueError(f"{problem.kind.size} stops; at most {MAX_STOPS} are supported")
+    load0 = int(problem.onboard.sum())
+    if load0 > problem.capacity:
+        return None
+    cost, order, times = _route(
+        problem.t0_s, problem.leg_s, problem.kind, problem.pax, problem.onboard,
+        problem.pick_deadline_s, problem.ride_limit_s, problem.drop_deadline_s,
+        problem.cost_base_s, problem.pick_stop, problem.capacity, load0,
+    )  # fmt: skip
+    if not np.isfinite(cost):
+        return None
+    return Route(float(cost), order, times)
+
+
+def route_stops(problem: Problem, route: Route) -> tuple[Stop, ...]:
+    """The route as Stop records."""
+    return tuple(
+        Stop(
+            problem.request_ids[problem.pax[s]],
+            "pickup" if problem.kind[s] == PICKUP else "dropoff",
+            int(problem.links[s]),
+            float(t),
+        )
+        for s, t in zip(route.order, route.times_s, strict=True)
+    )
+
+
+# ------------------------------------------------------------------ kernel
+@njit(cache=True)
+def _grow_f(a: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    out = np.empty(n, np.float64)
+    out[: a.size] = a
+    return out
+
+
+@njit(cache=True)
+def _grow_i(a: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    out = np.empty(n, np.int64)
+    out[: a.size] = a
+    return out
+
+
+@njit(cache=True)
+def _grow_2(a: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    out = np.empty((n, a.shape[1]), np.float64)
+    out[: a.shape[0]] = a
+    return out
+
+
+@njit(cache=True)
+def _route(
+    t0: float, leg: NDArray[np.float64], kind: NDArray[np.int64], pax: NDArray[np.int64],
+    onboard: NDArray[np.bool_], pick_dl: NDArray[np.float64], ride: NDArray[np.float64],
+    drop_dl: NDArray[np.float64], base: NDArray[np.float64], pick_stop: NDArray[np.int64],
+    capacity: int, load0: int,
+) -> tuple[float, NDArray[np.int64], NDArray[np.float64]]:  # fmt: skip
+    n_stops = kind.size
+    n_pax = onboard.size
+    full = (1 << n_stops) - 1
+    cap = 256
+    l_mask = np.empty(cap, np.int64)
+    l_last = np.empty(cap, np.int64)  # node: 0 = start, s + 1 = stop s
+    l_load = np.empty(cap, np.int64)
+    l_t = np.empty(cap, np.float64)
+    l_c = np.empty(cap, np.float64)
+    l_pk = np.empty((cap, max(n_pax, 1)), np.float64)
+    l_par = np.empty(cap, np.int64)
+    l_mask[0], l_last[0], l_load[0], l_t[0], l_c[0], l_par[0] = 0, 0, load0, t0, 0.0, -1
+    l_pk[0, :] = np.nan
+    begin, end = 0, 1
+    for _layer in range(n_stops):
+        n = end
+        for li in range(begin, end):
+            mask, last, load, t = l_mask[li], l_last[li], l_load[li], l_t[li]
+            for s in range(n_stops):
+                if mask & (1 << s):
+                    continue
+                p = pax[s]
+                ta = t + leg[last, s + 1]
+                if kind[s] == 0:
+                    if load >= capacity or ta > pick_dl[p]:
+                        continue
+                elif onboard[p]:
+                    if ta > drop_dl[p]:
+                        continue
+                else:
+                    if not mask & (1 << pick_stop[p]) or ta > l_pk[li, p] + ride[p]:
+                        continue
+                new_mask = mask | (1 << s)
+                ok = True  # look-ahead: every remaining stop still reachable directly
+                for s2 in range(n_stops):
+                    if new_mask & (1 << s2):
+                        continue
+                    p2 = pax[s2]
+                    if kind[s2] == 0:
+                        deadline = pick_dl[p2]
+                    elif onboard[p2]:
+                        deadline = drop_dl[p2]
+                    elif s == pick_stop[p2]:
+                        deadline = ta + ride[p2]
+                    elif new_mask & (1 << pick_stop[p2]):
+                        deadline = l_pk[li, p2] + ride[p2]
+                    else:
+                        deadline = pick_dl[p2] + ride[p2]
+                    if ta + leg[s + 1, s2 + 1] > deadline:
+                        ok = False
+                        break
+                if not ok:
+                    continue
+                if n == cap:
+                    cap *= 2
+                    l_mask, l_last, l_load = _grow_i(l_mask, cap), _grow_i(l_last, cap), _grow_i(
+                        l_load, cap)  # fmt: skip
+                    l_t, l_c, l_par = _grow_f(l_t, cap), _grow_f(l_c, cap), _grow_i(l_par, cap)
+                    l_pk = _grow_2(l_pk, cap)
+                l_mask[n], l_last[n], l_t[n], l_par[n] = new_mask, s + 1, ta, li
+                l_pk[n, :] = l_pk[li, :]
+                if kind[s] == 0:
+                    l_load[n] = load + 1
+                    l_c[n] = l_c[li]
+                    l_pk[n, p] = ta
+                else:
+                    l_load[n] = load - 1
+                    l_c[n] = l_c[li] + ta - base[p]
+                n += 1
+        # Dominance within each state; the survivors are compacted to [end, kept).
+        cand = np.arange(end, n)
+        if cand.size == 0:
+            return np.inf, np.empty(0, np.int64), np.empty(0, np.float64)
+        keys = l_mask[cand] * (n_stops + 1) + l_last[cand]
+        m_left = np.zeros(cand.size, np.float64)  # dropoffs still to make
+        for i in range(cand.size):
+            for s in range(n_stops):
+                if kind[s] == 1 and not l_mask[cand[i]] & (1 << s):
+                    m_left[i] += 1.0
+        final = l_c[cand] + m_left * l_t[cand]
+        by_final = np.argsort(final)  # then a stable sort by state: cheapest first per state
+        order = by_final[np.argsort(keys[by_final], kind="mergesort")]
+        keep = np.zeros(cand.size, np.bool_)
+        g0 = 0
+        while g0 < order.size:
+            g1 = g0
+            while g1 < order.size and keys[order[g1]] == keys[order[g0]]:
+                g1 += 1
+            for a in range(g0, g1):
+                ia = cand[order[a]]
+                dominated = False
+                for b in range(g0, a):
+                    if not keep[order[b]]:
+                        continue
+                    ib = cand[order[b]]
+                    if l_t[ib] > l_t[ia] or final[order[b]] > final[order[a]]:
+                        continue
+                    better = True
+                    for p in range(n_pax):
+                        if onboard[p] or not (l_mask[ia] & (1 << pick_stop[p])):
+                            continue
+                        if l_mask[ia] & (1 << (pick_stop[p] + 1)):
+                            continue  # dropped off already (its dropoff follows its pickup)
+                        if l_pk[ib, p] - l_t[ib] < l_pk[ia, p] - l_t[ia]:
+                            better = False
+                            break
+                    if better:
+                        dominated = True
+                        break
+                keep[order[a]] = not dominated
+            g0 = g1
+        kept = end
+        for i in range(cand.size):
+            if keep[i]:
+                src = cand[i]
+                l_mask[kept], l_last[kept], l_load[kept] = l_mask[src], l_last[src], l_load[src]
+                l_t[kept], l_c[kept], l_par[kept] = l_t[src], l_c[src], l_par[src]
+                l_pk[kept, :] = l_pk[src, :]
+                kept += 1
+        begin, end = end, kept
+    best, best_cost = -1, np.inf
+    for li in range(begin, end):
+        if l_mask[li] == full and l_c[li] < best_cost:
+            best, best_cost = li, l_c[li]
+    if best < 0:
+        return np.inf, np.empty(0, np.int64), np.empty(0, np.float64)
+    order_out = np.empty(n_stops, np.int64)
+    times = np.empty(n_stops, np.float64)
+    li = best
+    for k in range(n_stops - 1, -1, -1):
+        order_out[k] = l_last[li] - 1
+        times[k] = l_t[li]
+        li = l_par[li]
+    return best_cost, order_out, times
