@@ -76,6 +76,10 @@ class DispatchConfig:
     reject_after_s: float = 300.0
     w_r: float = 1.0
     travel_times: str = "dynamic"  # or "static"
+    max_vehicles_per_request: int = 30  # nearest first; 0 = no cap
+    trip_budget_s: float = 0.2  # per vehicle, for growing its trips
+    ilp_time_limit_s: float = 10.0  # per component
+    ilp_gap: float = 1e-4  # relative MIP gap
 
 
 @dataclass(frozen=True)
@@ -169,9 +173,11 @@ _POSITIVE = {
     ("sim", "duration_s"), ("partition", "points"), ("partition", "sweep_links"),
     ("partition", "alpha"), ("partition", "sweeps"), ("partition", "p"),
     ("partition", "cov_shrink"), ("partition", "min_region_points"),
+    ("dispatch", "trip_budget_s"), ("dispatch", "ilp_time_limit_s"),
 }  # fmt: skip
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("dispatch", "w_r"),
+    ("dispatch", "max_vehicles_per_request"), ("dispatch", "ilp_gap"),
     ("demand", "od_slice_s"), ("demand", "od_smoothing"), ("demand", "begin_s"), ("sim", "begin_s"),
     ("demand", "seed"), ("demand", "training_seed"), ("partition", "seed"), ("sim", "seed"),
 }  # fmt: skip

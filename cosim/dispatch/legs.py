@@ -27,8 +27,8 @@ class LegTimes:
         self.oracle = oracle
         self.t_now_s = t_now_s
         self._row: dict[int, int] = {}
-        self._limit_s = np.zeros(0)
-        self._table = np.zeros((0, oracle.n_links))  # row r: time from every link to target r
+        self._limit_s = np.zeros(64)
+        self._table = np.empty((64, oracle.n_links))  # row r: time from every link to target r
         self.searches = 0
 
     def require(self, links: ArrayLike, deadlines_s: ArrayLike) -> None:
@@ -58,9 +58,13 @@ class LegTimes:
             new_links += group
         self.searches += len(new_links)
         fresh = [link for link in new_links if link not in self._row]
-        start = self._table.shape[0]
-        self._table = np.vstack([self._table, np.zeros((len(fresh), self._table.shape[1]))])
-        self._limit_s = np.concatenate([self._limit_s, np.zeros(len(fresh))])
+        start = len(self._row)
+        if start + len(fresh) > self._table.shape[0]:  # grow by doubling: few copies per epoch
+            size = max(2 * self._table.shape[0], start + len(fresh))
+            table = np.empty((size, self._table.shape[1]))
+            table[:start] = self._table[:start]
+            self._table = table
+            self._limit_s = np.concatenate([self._limit_s, np.zeros(size - self._limit_s.size)])
         for i, link in enumerate(fresh):
             self._row[link] = start + i
         rows = np.vstack(new_rows)

@@ -97,6 +97,7 @@ class Plan:
     cost_s: float
     pickups: tuple[str, ...] = ()  # requests this plan picks up
     rebalanced: bool = False  # sent by the rebalancing step, not by the ILP
+    late: bool = False  # someone on board cannot arrive in time any more; deadlines dropped
 
     @property
     def end_link(self) -> int | None:

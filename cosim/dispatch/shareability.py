@@ -1,0 +1,75 @@
+"""The shareability graph: which vehicles can reach which requests, which requests pair up.
+
+Request-vehicle candidates come from the bounded reverse search into each
+request's origin (`LegTimes`): a vehicle is a candidate when it can reach the
+origin before the request's latest pickup, cheapest first, optionally capped
+per request. Whether it can also keep its promises to the passengers on board
+is decided by the routing DP in `cosim.dispatch.trips`.
+
+Two requests are shareable when an empty vehicle waiting at the origin of one
+of them could serve both within their limits (Alonso-Mora et al. 2017).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.dispatch.legs import LegTimes
+from cosim.dispatch.model import Request, Snapshot, Vehicle
+from cosim.dispatch.routing import build_problem, solve, stop_links
+
+
+def require_pool_legs(snapshot: Snapshot, legs: LegTimes) -> None:
+    """Searches into every pool request's origin and destination."""
+    pool = snapshot.pool
+    legs.require([r.origin for r in pool], [r.latest_pickup_s for r in pool])
+    legs.require([r.destination for r in pool], [r.latest_dropoff_s for r in pool])
+
+
+def require_onboard_legs(vehicles: list[Vehicle], legs: LegTimes) -> None:
+    """Searches into the dropoff links of the passengers on board `vehicles`."""
+    on = [p for v in vehicles for p in v.onboard]
+    legs.require([p.request.destination for p in on], [p.deadline_s for p in on])
+
+
+def reachable_vehicles(
+    snapshot: Snapshot, legs: LegTimes, *, max_vehicles: int | None = None
+) -> list[NDArray[np.int64]]:
+    """Per pool request: the vehicles that can reach its origin in time, nearest first."""
+    links = np.array([v.link for v in snapshot.vehicles], dtype=np.int64)
+    remaining = np.array([v.remaining_s for v in snapshot.vehicles], dtype=np.float64)
+    out = []
+    for r in snapshot.pool:
+        arrive = snapshot.t_s + remaining + legs.into(r.origin)[links]
+        ok = np.flatnonzero(arrive <= r.latest_pickup_s)
+        ok = ok[np.argsort(arrive[ok], kind="stable")]
+        out.append(ok if max_vehicles is None else ok[:max_vehicles])
+    return out
+
+
+def pair_feasible(a: Request, b: Request, legs: LegTimes, t_now_s: float, capacity: int) -> bool:
+    """Whether an empty vehicle at either origin, now, could serve both requests."""
+    for start in (a, b):
+        virtual = Vehicle("virtual", start.origin, 0.0, capacity)
+        stops = stop_links(virtual, [a, b])
+        if solve(build_problem(virtual, [a, b], t_now_s, legs.legs(start.origin, stops))):
+            return True
+    return False
+
+
+def request_pairs(snapshot: Snapshot, legs: LegTimes, *, capacity: int) -> set[tuple[int, int]]:
+    """The request-request edges (i < j, indices into the pool)."""
+    pool = snapshot.pool
+    if len(pool) < 2 or capacity < 2:
+        return set()
+    origins = [r.origin for r in pool]
+    # between[i, j]: time from origin i to origin j; j's latest pickup bounds the useful ones.
+    between = legs.matrix(origins, origins)
+    latest = np.array([r.latest_pickup_s for r in pool]) - snapshot.t_s
+    close = (between <= latest[None, :]) | (latest[:, None] >= between.T)
+    pairs = set()
+    for i, j in zip(*np.nonzero(np.triu(close, k=1)), strict=True):
+        if pair_feasible(pool[i], pool[j], legs, snapshot.t_s, capacity):
+            pairs.add((int(i), int(j)))
+    return pairs

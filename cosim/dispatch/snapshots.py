@@ -1,0 +1,78 @@
+"""Synthetic dispatch snapshots, for the benchmark and the invariant tests.
+
+Vehicles stand on links drawn from trip origins, part way along them. A share
+of them carry 1 to 3 passengers bound for trip destinations, each part way
+through their ride (at most 10 minutes from their destinations) with up to a
+quarter of the delay limit already accrued. The pool holds the epoch's new
+requests and some carried over from the last two epochs, all drawn from the
+given trip ends.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.dispatch.model import Onboard, Request, Snapshot, Vehicle
+from cosim.paths import TravelTimeOracle
+
+
+def synthetic_snapshot(
+    oracle: TravelTimeOracle,
+    origins: NDArray[np.int64],
+    destinations: NDArray[np.int64],
+    *,
+    n_vehicles: int,
+    n_new: int,
+    t_s: float = 62_100.0,
+    capacity: int = 4,
+    carrying_share: float = 0.4,
+    carried_over: float = 0.5,
+    max_wait_s: float = 120.0,
+    max_delay_s: float = 240.0,
+    seed: int = 0,
+) -> Snapshot:
+    """A snapshot at `t_s`; trip ends are drawn from the paired `origins`/`destinations`."""
+    rng = np.random.default_rng(seed)
+    link_time = oracle.graph.link_time_s(oracle.speeds_mps)
+    v_links = rng.choice(origins, size=n_vehicles)
+    carrying = np.flatnonzero(rng.random(n_vehicles) < carrying_share)
+    to_dest = oracle.from_links(v_links[carrying]) if carrying.size else np.zeros((0, 0))
+    vehicles = []
+    k = 0
+    for i, link in enumerate(v_links.tolist()):
+        onboard: list[Onboard] = []
+        if k < carrying.size and carrying[k] == i:
+            row = to_dest[k]
+            k += 1
+            near = destinations[row[destinations] <= 600.0]  # plausible for one shared ride
+            for j in range(int(rng.integers(1, min(3, capacity) + 1)) if near.size else 0):
+                dest = int(rng.choice(near))
+                remaining = float(row[dest])
+                ridden = float(rng.uniform(0, 400))
+                accrued = float(rng.uniform(0, max_delay_s / 4))
+                direct = ridden + remaining
+                t_pick = t_s - ridden - accrued
+                r = Request(f"on{i}.{j}", t_pick - rng.uniform(0, max_wait_s), -1, dest,
+                            direct, t_pick, direct + max_delay_s)  # fmt: skip
+                onboard.append(Onboard(r, t_pick))
+        remaining_s = float(rng.uniform(0, link_time[link]))
+        vehicles.append(Vehicle(f"v{i}", link, remaining_s, capacity, tuple(onboard)))
+    n_old = round(n_new * carried_over)
+    pick = rng.choice(origins.size, size=n_new + n_old, replace=False)
+    direct_s = oracle.from_links(origins[pick])[np.arange(pick.size), destinations[pick]]
+    t_req = np.concatenate([t_s - rng.uniform(0, 30, n_new), t_s - rng.uniform(30, 90, n_old)])
+    pool = tuple(
+        Request.make(
+            f"r{j}",
+            float(t_req[j]),
+            int(origins[p]),
+            int(destinations[p]),
+            float(direct_s[j]),
+            max_wait_s=max_wait_s,
+            max_delay_s=max_delay_s,
+        )
+        for j, p in enumerate(pick.tolist())
+        if origins[p] != destinations[p]
+    )
+    return Snapshot(t_s, tuple(vehicles), pool)

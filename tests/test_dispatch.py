@@ -1,0 +1,198 @@
+"""Dispatch core: the ILP against exhaustive search, trip enumeration against brute force,
+the KL term against eq. 19 by hand, and invariants over synthetic snapshots."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from cosim.config import DispatchConfig
+from cosim.dispatch.assignment import assign, kl_costs
+from cosim.dispatch.legs import LegTimes
+from cosim.dispatch.model import Snapshot, Stop
+from cosim.dispatch.policies import make_policy
+from cosim.dispatch.shareability import (
+    reachable_vehicles,
+    request_pairs,
+    require_onboard_legs,
+    require_pool_legs,
+)
+from cosim.dispatch.snapshots import synthetic_snapshot
+from cosim.dispatch.trips import Trip, enumerate_trips, route_trip
+from cosim.paths import TravelTimeOracle
+
+
+def exhaustive(trips: list[Trip], n_req: int, cost: np.ndarray, penalty: np.ndarray) -> float:
+    """Min over every choice of one trip per vehicle with disjoint requests."""
+    by_vehicle: dict[int, list[int]] = {}
+    for i, t in enumerate(trips):
+        by_vehicle.setdefault(t.vehicle, []).append(i)
+    best = math.inf
+    for choice in itertools.product(*by_vehicle.values()):
+        served = [r for i in choice for r in trips[i].requests]
+        if len(served) != len(set(served)):
+            continue
+        value = (
+            cost[list(choice)].sum() + penalty[[r for r in range(n_req) if r not in served]].sum()
+        )
+        best = min(best, float(value))
+    return best
+
+
+def random_trips(rng: np.random.Generator, n_veh: int, n_req: int) -> list[Trip]:
+    trips = []
+    for v in range(n_veh):
+        trips.append(Trip(v, (), float(rng.uniform(0, 50)), ()))
+        for size in (1, 2, 3):
+            for combo in itertools.combinations(range(n_req), size):
+                if rng.random() < 0.35:
+                    trips.append(Trip(v, combo, float(rng.uniform(0, 400) * size), ()))
+    return trips
+
+
+@pytest.mark.parametrize("seed", range(25))
+def test_ilp_matches_exhaustive_search(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n_veh, n_req = int(rng.integers(1, 4)), int(rng.integers(1, 6))
+    trips = random_trips(rng, n_veh, n_req)
+    penalty = rng.uniform(100, 900, n_req)
+    result = assign(trips, n_req, penalty=penalty)
+    cost = np.array([t.cost_s for t in trips])
+    assert result.objective == pytest.approx(exhaustive(trips, n_req, cost, penalty), abs=1e-6)
+    # The solution is one: a trip per vehicle, no request twice, every request accounted for.
+    vehicles = [trips[i].vehicle for i in result.chosen]
+    assert sorted(vehicles) == sorted({t.vehicle for t in trips})
+    served = [r for i in result.chosen for r in trips[i].requests]
+    assert len(served) == len(set(served))
+    assert sorted(served + result.unassigned) == list(range(n_req))
+
+
+def test_kl_term_equals_eq_19_by_hand() -> None:
+    # Two vehicles, capacity 4, three regions; vehicle 0 in region 0, vehicle 1 in region 2.
+    link_region = np.array([0, 1, 2, 2])
+    q = np.array([[0.30, 0.10, 0.00], [0.05, 0.20, 0.05], [0.10, 0.00, 0.20]])
+    stop = lambda link: Stop("x", "dropoff", link, 0.0)  # noqa: E731
+    trips = [
+        Trip(0, (), 0.0, ()),  # idle in region 0: od (0, 0), 4 seats
+        Trip(0, (0,), 60.0, (stop(1), stop(1))),  # to region 1: od (0, 1), 3 seats
+        Trip(1, (), 0.0, ()),  # idle in region 2: od (2, 2), 4 seats
+        Trip(1, (0,), 90.0, (stop(0), stop(0))),  # to region 0: od (2, 0), 3 seats
+    ]
+    w_r = 2.0
+    kl = kl_costs(trips, vehicle_links=np.array([0, 3]), capacities=np.array([4, 4]),
+                  onboard=np.array([0, 0]), link_region=link_region, q=q, w_r=w_r)  # fmt: skip
+    k2 = q.size
+    expected = -w_r * k2 * np.array([q[0, 0] * math.log(4), q[0, 1] * math.log(3),
+                                     q[2, 2] * math.log(4), q[2, 0] * math.log(3)])  # fmt: skip
+    np.testing.assert_allclose(kl, expected)
+    penalty = np.array([500.0])
+    result = assign(trips, 1, costs=np.array([t.cost_s for t in trips]) + kl, penalty=penalty)
+    # Eq. 19 for each of the feasible solutions, evaluated directly.
+    solutions = {(0, 2): 500.0 + kl[0] + kl[2], (1, 2): 60.0 + kl[1] + kl[2],
+                 (0, 3): 90.0 + kl[0] + kl[3]}  # fmt: skip
+    best = min(solutions, key=lambda s: solutions[s])
+    assert tuple(result.chosen) == best
+    assert result.objective == pytest.approx(solutions[best])
+
+
+@pytest.fixture(scope="module")
+def oracle(style_graph) -> TravelTimeOracle:
+    return TravelTimeOracle(style_graph)
+
+
+@pytest.fixture(scope="module")
+def trip_ends(style_graph, style_clusters):
+    from cosim.config import DemandConfig
+    from cosim.demand.synthetic import generate_trips
+
+    trips = generate_trips(style_graph, style_clusters, DemandConfig(trips_per_hour=20_000))
+    return trips.origin, trips.destination
+
+
+def small_snapshot(oracle, trip_ends, seed: int, **kw) -> Snapshot:
+    origins, destinations = trip_ends
+    kw = {"n_vehicles": 80, "n_new": 12} | kw
+    return synthetic_snapshot(oracle, origins, destinations, seed=seed, **kw)
+
+
+def test_trip_enumeration_finds_every_feasible_trip(oracle, trip_ends) -> None:
+    snap = small_snapshot(oracle, trip_ends, 3, n_vehicles=40, n_new=10)
+    legs = LegTimes(oracle, snap.t_s)
+    require_pool_legs(snap, legs)
+    reach = reachable_vehicles(snap, legs)
+    candidates: dict[int, list[int]] = {}
+    for ri, vs in enumerate(reach):
+        for vi in vs.tolist():
+            candidates.setdefault(vi, []).append(ri)
+    involved = sorted(candidates)
+    require_onboard_legs([snap.vehicles[i] for i in involved], legs)
+    pairs = request_pairs(snap, legs, capacity=4)
+    trips, _ = enumerate_trips(snap, legs, involved, candidates, pairs)
+    found = {(t.vehicle, t.requests) for t in trips if t.requests}
+    # Brute force: every subset (up to 3) of the requests each vehicle can reach, routed.
+    expected = set()
+    for vi in involved:
+        for size in (1, 2, 3):
+            for combo in itertools.combinations(sorted(candidates[vi]), size):
+                requests = [snap.pool[r] for r in combo]
+                if route_trip(snap.vehicles[vi], requests, legs, snap.t_s) is not None:
+                    expected.add((vi, combo))
+    assert expected and {f for f in found if len(f[1]) <= 3} == expected
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_epoch_invariants(oracle, trip_ends, seed: int) -> None:
+    snap = small_snapshot(oracle, trip_ends, seed)
+    cfg = DispatchConfig()
+    result = make_policy("reactive", oracle, cfg)(snap)
+    pool = {r.id: r for r in snap.pool}
+    vehicles = {v.id: v for v in snap.vehicles}
+    picked = [rid for plan in result.plans.values() for rid in plan.pickups]
+    assert len(picked) == len(set(picked)), "a request in two plans"
+    # Every request ends the epoch in exactly one place.
+    places = [set(picked), set(result.rejected), set(result.unassigned)]
+    assert sum(len(p) for p in places) == len(pool)
+    assert set().union(*places) == set(pool)
+    for vid, plan in result.plans.items():
+        v = vehicles[vid]
+        load = len(v.onboard)
+        onboard = {p.request.id: p for p in v.onboard}
+        dropped = {s.request_id for s in plan.stops if s.kind == "dropoff"}
+        assert onboard.keys() <= dropped, "a passenger on board lost their dropoff"
+        pickup_t: dict[str, float] = {}
+        for stop in plan.stops:
+            load += 1 if stop.kind == "pickup" else -1
+            assert 0 <= load <= v.capacity
+            assert stop.t_s >= snap.t_s
+            if plan.rebalanced:
+                continue
+            if stop.kind == "pickup":
+                pickup_t[stop.request_id] = stop.t_s
+                assert stop.t_s <= pool[stop.request_id].latest_pickup_s + 1e-6
+            elif stop.request_id in onboard:
+                assert plan.late or stop.t_s <= onboard[stop.request_id].deadline_s + 1e-6
+            else:
+                r = pool[stop.request_id]
+                assert stop.t_s <= pickup_t[r.id] + r.max_ride_s + 1e-6
+    assert result.record.n_assigned + result.record.n_rebalanced > 0
+
+
+def test_zero_weight_is_exactly_reactive(oracle, trip_ends) -> None:
+    snap = small_snapshot(oracle, trip_ends, 11)
+    n_regions = 5
+    link_region = np.arange(oracle.n_links) % n_regions
+    q = np.full((n_regions, n_regions), 1 / n_regions**2)
+    cfg = DispatchConfig(w_r=0.0)
+    reactive = make_policy("reactive", oracle, cfg)(snap)
+    zero = make_policy("dpgmm", oracle, cfg, link_region=link_region, q=q)(snap)
+    assert reactive.plans == zero.plans
+    assert reactive.record.objective == zero.record.objective
+    # And a large weight changes the decisions on the same snapshot.
+    heavy = DispatchConfig(w_r=500.0)
+    skewed = np.zeros((n_regions, n_regions))
+    skewed[0, 0] = 1.0
+    kl = make_policy("dpgmm", oracle, heavy, link_region=link_region, q=skewed)(snap)
+    assert kl.record.objective != reactive.record.objective
