@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import dijkstra
 from tqdm import tqdm
@@ -86,6 +87,32 @@ class TravelTimeOracle:
         """(len(targets), n_links) costs from every link to each target (reverse search)."""
         return self._search(self._reverse, targets, limit_s)
 
+    def to_links_within(
+        self, targets: ArrayLike, limits_s: ArrayLike,
+        needed: Sequence[ArrayLike] | None = None,
+    ) -> FloatArray:  # fmt: skip
+        """Like `to_links`, with a limit per target (compiled binary-heap Dijkstra).
+
+        With `needed` (per target, the source links whose times matter), a search
+        stops as soon as all of those are settled: the row is then exact for them,
+        and for any link no farther away, but inf may stand for "not searched".
+        """
+        idx = self._indices(targets)
+        limits = np.broadcast_to(np.asarray(limits_s, dtype=np.float64), idx.shape)
+        if np.any(limits < 0):
+            raise ValueError("limits_s must be >= 0")
+        if needed is None:
+            ptr, flat = np.zeros(idx.size + 1, np.int64), np.zeros(0, np.int64)
+            early = False
+        else:
+            parts = [self._indices(n) for n in needed]
+            ptr = np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)
+            flat = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+            early = True
+        m = self._reverse
+        return _bounded_searches(m.indptr, m.indices, m.data, idx,
+                                 np.ascontiguousarray(limits), ptr, flat, early)  # fmt: skip
+
     def between(
         self, sources: ArrayLike, targets: ArrayLike, *, limit_s: float = np.inf
     ) -> FloatArray:
@@ -151,6 +178,72 @@ class TravelTimeOracle:
         if idx.size and (idx.min() < 0 or idx.max() >= self.n_links):
             raise IndexError(f"link index out of range 0..{self.n_links - 1}")
         return idx
+
+
+@njit(cache=True)
+def _bounded_searches(
+    indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
+    sources: NDArray[np.int64], limits: NDArray[np.float64], need_ptr: NDArray[np.int64],
+    need: NDArray[np.int64], early: bool,
+) -> FloatArray:  # fmt: skip
+    """One Dijkstra per source on the CSR graph, not beyond its limit (inf there); with
+    `early`, each stops once its `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled."""
+    n = indptr.size - 1
+    out = np.full((sources.size, n), np.inf)
+    wanted = np.zeros(n, np.bool_)
+    heap_d = np.empty(data.size + 1, np.float64)  # lazy deletion: at most one entry per arc
+    heap_v = np.empty(data.size + 1, np.int64)
+    for k in range(sources.size):
+        dist = out[k]
+        limit = limits[k]
+        dist[sources[k]] = 0.0
+        heap_d[0], heap_v[0] = 0.0, sources[k]
+        size = 1
+        left = 0
+        if early:
+            for j in range(need_ptr[k], need_ptr[k + 1]):
+                if not wanted[need[j]]:
+                    wanted[need[j]] = True
+                    left += 1
+        while size and (left > 0 or not early):
+            d, u = heap_d[0], heap_v[0]
+            size -= 1  # pop: move the last entry to the root and sift it down
+            last_d, last_v = heap_d[size], heap_v[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+                    c += 1
+                if heap_d[c] >= last_d:
+                    break
+                heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
+                i = c
+            heap_d[i], heap_v[i] = last_d, last_v
+            if d > dist[u]:
+                continue
+            if early and wanted[u]:
+                wanted[u] = False
+                left -= 1
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                nd = d + data[e]
+                if nd < dist[v] and nd <= limit:
+                    dist[v] = nd
+                    i = size  # push: sift up
+                    size += 1
+                    while i > 0:
+                        parent = (i - 1) // 2
+                        if heap_d[parent] <= nd:
+                            break
+                        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
+                        i = parent
+                    heap_d[i], heap_v[i] = nd, v
+        if early:  # needed nodes beyond the limit were never settled
+            for j in range(need_ptr[k], need_ptr[k + 1]):
+                wanted[need[j]] = False
+    return out
 
 
 _WORKER_GRAPH: sp.csr_matrix | None = None

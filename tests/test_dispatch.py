@@ -12,7 +12,7 @@ import pytest
 from cosim.config import DispatchConfig
 from cosim.dispatch.assignment import assign, kl_costs
 from cosim.dispatch.legs import LegTimes
-from cosim.dispatch.model import Snapshot, Stop
+from cosim.dispatch.model import Snapshot
 from cosim.dispatch.policies import make_policy
 from cosim.dispatch.shareability import (
     reachable_vehicles,
@@ -45,11 +45,11 @@ def exhaustive(trips: list[Trip], n_req: int, cost: np.ndarray, penalty: np.ndar
 def random_trips(rng: np.random.Generator, n_veh: int, n_req: int) -> list[Trip]:
     trips = []
     for v in range(n_veh):
-        trips.append(Trip(v, (), float(rng.uniform(0, 50)), ()))
+        trips.append(Trip(v, (), float(rng.uniform(0, 50)), 0))
         for size in (1, 2, 3):
             for combo in itertools.combinations(range(n_req), size):
                 if rng.random() < 0.35:
-                    trips.append(Trip(v, combo, float(rng.uniform(0, 400) * size), ()))
+                    trips.append(Trip(v, combo, float(rng.uniform(0, 400) * size), 0))
     return trips
 
 
@@ -74,12 +74,11 @@ def test_kl_term_equals_eq_19_by_hand() -> None:
     # Two vehicles, capacity 4, three regions; vehicle 0 in region 0, vehicle 1 in region 2.
     link_region = np.array([0, 1, 2, 2])
     q = np.array([[0.30, 0.10, 0.00], [0.05, 0.20, 0.05], [0.10, 0.00, 0.20]])
-    stop = lambda link: Stop("x", "dropoff", link, 0.0)  # noqa: E731
     trips = [
-        Trip(0, (), 0.0, ()),  # idle in region 0: od (0, 0), 4 seats
-        Trip(0, (0,), 60.0, (stop(1), stop(1))),  # to region 1: od (0, 1), 3 seats
-        Trip(1, (), 0.0, ()),  # idle in region 2: od (2, 2), 4 seats
-        Trip(1, (0,), 90.0, (stop(0), stop(0))),  # to region 0: od (2, 0), 3 seats
+        Trip(0, (), 0.0, 0),  # idle in region 0: od (0, 0), 4 seats
+        Trip(0, (0,), 60.0, 1),  # ends on link 1, region 1: od (0, 1), 3 seats
+        Trip(1, (), 0.0, 3),  # idle in region 2: od (2, 2), 4 seats
+        Trip(1, (0,), 90.0, 0),  # ends in region 0: od (2, 0), 3 seats
     ]
     w_r = 2.0
     kl = kl_costs(trips, vehicle_links=np.array([0, 3]), capacities=np.array([4, 4]),
@@ -128,7 +127,7 @@ def test_trip_enumeration_finds_every_feasible_trip(oracle, trip_ends) -> None:
         for vi in vs.tolist():
             candidates.setdefault(vi, []).append(ri)
     involved = sorted(candidates)
-    require_onboard_legs([snap.vehicles[i] for i in involved], legs)
+    require_onboard_legs(snap, involved, candidates, legs)
     pairs = request_pairs(snap, legs, capacity=4)
     trips, _ = enumerate_trips(snap, legs, involved, candidates, pairs)
     found = {(t.vehicle, t.requests) for t in trips if t.requests}

@@ -123,3 +123,20 @@ def test_bad_indices_and_limits() -> None:
         oracle.from_links([0], limit_s=-1.0)
     with pytest.raises(ValueError):
         oracle.set_speeds(np.ones(3))
+
+
+def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
+    oracle = TravelTimeOracle(style_graph)
+    rng = np.random.default_rng(5)
+    targets = rng.choice(style_graph.n_links, 40, replace=False)
+    limits = rng.uniform(30, 900, targets.size)
+    ours = oracle.to_links_within(targets, limits)
+    for k, t in enumerate(targets):
+        np.testing.assert_allclose(ours[k], oracle.to_links([t], limit_s=limits[k])[0])
+    # Stopping early still gives the exact time for every needed source.
+    full = oracle.to_links(targets)
+    needed = [rng.choice(style_graph.n_links, 6) for _ in targets]
+    early = oracle.to_links_within(targets, np.inf, needed)
+    for k in range(targets.size):
+        np.testing.assert_allclose(early[k][needed[k]], full[k][needed[k]])
+    assert np.isinf(early).sum() > 0  # and it did stop early somewhere

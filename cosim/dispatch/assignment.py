@@ -69,7 +69,7 @@ def kl_costs(
         if seats <= 0:
             continue
         o = link_region[vehicle_links[v]]
-        d = link_region[trip.stops[-1].link] if trip.stops else o
+        d = link_region[trip.end_link]
         out[i] = -w_r * scale * q[o, d] * np.log(seats)
     return out
 

@@ -10,14 +10,12 @@ small.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.paths import TravelTimeOracle
-
-LIMIT_STEP_S = 30.0  # limits are rounded up to this so that searches batch together
 
 
 class LegTimes:
@@ -28,49 +26,64 @@ class LegTimes:
         self.t_now_s = t_now_s
         self._row: dict[int, int] = {}
         self._limit_s = np.zeros(64)
+        self._partial = np.zeros(64, dtype=bool)
         self._table = np.empty((64, oracle.n_links))  # row r: time from every link to target r
         self.searches = 0
 
-    def require(self, links: ArrayLike, deadlines_s: ArrayLike) -> None:
-        """Make the times into each link available up to its deadline (the latest given)."""
+    def require(
+        self, links: ArrayLike, deadlines_s: ArrayLike,
+        needed: Sequence[ArrayLike] | None = None,
+    ) -> None:  # fmt: skip
+        """Make the times into each link available up to its deadline (the latest given).
+
+        With `needed` (per link, the source links that will be asked about), a search
+        may stop once those are settled; such a row serves only them and is searched
+        again by any later call that wants the link in full.
+        """
         links_arr = np.asarray(links, dtype=np.int64).ravel()
         limits = np.asarray(deadlines_s, dtype=np.float64).ravel() - self.t_now_s
-        if links_arr.size == 0:
-            return
         best: dict[int, float] = {}
-        for link, limit in zip(links_arr.tolist(), limits.tolist(), strict=True):
-            if limit >= 0 and limit > best.get(link, -1.0):
-                best[link] = limit
-        todo = {
-            link: np.ceil(limit / LIMIT_STEP_S) * LIMIT_STEP_S + LIMIT_STEP_S
-            for link, limit in best.items()
+        sources: dict[int, list[NDArray[np.int64]]] = {}
+        for k, (link, limit) in enumerate(zip(links_arr.tolist(), limits.tolist(), strict=True)):
+            if limit < 0:
+                continue
+            best[link] = max(limit, best.get(link, -1.0))
+            if needed is not None:
+                sources.setdefault(link, []).append(np.asarray(needed[k], dtype=np.int64))
+        todo = [
+            link for link, limit in best.items()
             if link not in self._row or self._limit_s[self._row[link]] < limit
-        }
+            or (needed is None and self._partial[self._row[link]])
+        ]  # fmt: skip
         if not todo:
             return
-        by_limit: dict[float, list[int]] = {}
-        for link, limit in todo.items():
-            by_limit.setdefault(float(limit), []).append(link)
-        new_rows, new_limits, new_links = [], [], []
-        for limit, group in by_limit.items():
-            new_rows.append(self.oracle.to_links(group, limit_s=limit))
-            new_limits += [limit] * len(group)
-            new_links += group
-        self.searches += len(new_links)
-        fresh = [link for link in new_links if link not in self._row]
+        # A partial row asked for again is searched in full: it may have stopped before
+        # the sources of the new request.
+        again = [t for t in todo if t in self._row and self._partial[self._row[t]]]
+        if needed is None or again:
+            need = None
+        else:
+            need = [np.unique(np.concatenate(sources[t])) for t in todo]
+        rows = self.oracle.to_links_within(todo, [best[t] for t in todo], need)
+        self.searches += len(todo)
         start = len(self._row)
+        fresh = [link for link in todo if link not in self._row]
         if start + len(fresh) > self._table.shape[0]:  # grow by doubling: few copies per epoch
             size = max(2 * self._table.shape[0], start + len(fresh))
             table = np.empty((size, self._table.shape[1]))
             table[:start] = self._table[:start]
             self._table = table
             self._limit_s = np.concatenate([self._limit_s, np.zeros(size - self._limit_s.size)])
+            self._partial = np.concatenate(
+                [self._partial, np.zeros(size - self._partial.size, bool)]
+            )
         for i, link in enumerate(fresh):
             self._row[link] = start + i
-        rows = np.vstack(new_rows)
-        for i, link in enumerate(new_links):
-            self._table[self._row[link]] = rows[i]
-            self._limit_s[self._row[link]] = new_limits[i]
+        for i, link in enumerate(todo):
+            row = self._row[link]
+            self._table[row] = rows[i]
+            self._limit_s[row] = best[link]
+            self._partial[row] = need is not None
 
     def has(self, link: int) -> bool:
         return link in self._row

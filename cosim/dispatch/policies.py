@@ -32,7 +32,7 @@ from cosim.dispatch.shareability import (
     require_onboard_legs,
     require_pool_legs,
 )
-from cosim.dispatch.trips import enumerate_trips
+from cosim.dispatch.trips import enumerate_trips, trip_stops
 from cosim.paths import TravelTimeOracle
 
 # The penalty for leaving a request unassigned, in multiples of the worst wait + delay
@@ -120,7 +120,7 @@ class Dispatcher:
         involved = sorted(
             set(candidates) | {i for i, v in enumerate(vehicles) if v.id in previously}
         )
-        require_onboard_legs([vehicles[i] for i in involved], legs)
+        require_onboard_legs(snapshot, involved, candidates, legs)
         rv_s = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -159,10 +159,13 @@ class Dispatcher:
         for i in result.chosen:
             tr = trips[i]
             vehicle = vehicles[tr.vehicle]
-            plans[vehicle.id] = Plan(vehicle.id, tr.stops, tr.cost_s,
+            if not tr.requests and vehicle.id not in previously:
+                continue  # nothing new, nothing given up: the current plan stands (no re-dispatch)
+            stops = trip_stops(tr, snapshot, legs)
+            plans[vehicle.id] = Plan(vehicle.id, stops, tr.cost_s,
                                      tuple(pool[r].id for r in tr.requests),
                                      late=tr.late_onboard)  # fmt: skip
-            if tr.stops:
+            if stops:
                 busy.add(tr.vehicle)
         for v in vehicles:  # vehicles that lost their assignment are told to stop
             if v.id in previously and v.id not in plans:

@@ -294,3 +294,96 @@ def _route(
         times[k] = l_t[li]
         li = l_par[li]
     return best_cost, order_out, times
+
+
+@njit(cache=True)
+def _has(sorted_masks: NDArray[np.int64], mask: int) -> bool:
+    k = np.searchsorted(sorted_masks, mask)
+    return bool(k < sorted_masks.size and sorted_masks[k] == mask)
+
+
+@njit(cache=True)
+def route_layer(
+    t0: float, leg_full: NDArray[np.float64], n_on: int, on_deadline: NDArray[np.float64],
+    on_base: NDArray[np.float64], c_pick_dl: NDArray[np.float64], c_ride: NDArray[np.float64],
+    c_base: NDArray[np.float64], capacity: int, prev: NDArray[np.int64],
+    pair_ok: NDArray[np.bool_], size: int,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # fmt: skip
+    """Route every set of `size` candidate requests whose subsets of `size` - 1 are all in
+    `prev` (sorted bit masks; pairs must also be `pair_ok`), for one vehicle.
+
+    `leg_full` is over the vehicle (node 0), its onboard dropoffs (1..n_on) and each
+    candidate c's pickup (1 + n_on + 2c) and dropoff (2 + n_on + 2c). Returns the
+    feasible sets as sorted masks, their costs and the full-node index of their last stop.
+    """
+    n_c = c_pick_dl.size
+    todo = [np.int64(0)]  # size 0: the vehicle's base plan
+    if size > 0:
+        todo.pop()
+    if size == 1:
+        for c in range(n_c):
+            todo.append(np.int64(1) << c)
+    else:
+        for m in prev:
+            hi = 63 - 1
+            while not (m >> hi) & 1:
+                hi -= 1
+            for c in range(hi + 1, n_c):
+                new = m | (np.int64(1) << c)
+                if size == 2:
+                    if not pair_ok[hi, c]:
+                        continue
+                else:
+                    ok = True
+                    for b in range(n_c):
+                        if (new >> b) & 1 and b != c and not _has(prev, new & ~(np.int64(1) << b)):
+                            ok = False
+                            break
+                    if not ok:
+                        continue
+                todo.append(new)
+    n_pax = n_on + size
+    n_stops = n_on + 2 * size
+    kind = np.empty(n_stops, np.int64)
+    pax = np.empty(n_stops, np.int64)
+    onboard = np.zeros(n_pax, np.bool_)
+    pick_dl = np.full(n_pax, np.inf)
+    ride = np.full(n_pax, np.inf)
+    drop_dl = np.full(n_pax, np.inf)
+    base = np.empty(n_pax, np.float64)
+    pick_stop = np.full(n_pax, -1, np.int64)
+    nodes = np.empty(n_stops + 1, np.int64)
+    nodes[0] = 0
+    for i in range(n_on):
+        kind[i], pax[i], onboard[i] = 1, i, True
+        drop_dl[i], base[i] = on_deadline[i], on_base[i]
+        nodes[1 + i] = 1 + i
+    for j in range(size):
+        s = n_on + 2 * j
+        kind[s], kind[s + 1] = 0, 1
+        pax[s] = pax[s + 1] = n_on + j
+        pick_stop[n_on + j] = s
+    leg = np.empty((n_stops + 1, n_stops + 1), np.float64)
+    masks = np.empty(len(todo), np.int64)
+    costs = np.empty(len(todo), np.float64)
+    last = np.empty(len(todo), np.int64)
+    n_ok = 0
+    for mask in todo:
+        j = 0
+        for c in range(n_c):
+            if (mask >> c) & 1:
+                p, s = n_on + j, n_on + 2 * j
+                pick_dl[p], ride[p], base[p] = c_pick_dl[c], c_ride[c], c_base[c]
+                nodes[1 + s], nodes[2 + s] = 1 + n_on + 2 * c, 2 + n_on + 2 * c
+                j += 1
+        for a in range(n_stops + 1):
+            for b in range(n_stops + 1):
+                leg[a, b] = leg_full[nodes[a], nodes[b]]
+        cost, order, _times = _route(t0, leg, kind, pax, onboard, pick_dl, ride, drop_dl, base,
+                                     pick_stop, capacity, n_on)  # fmt: skip
+        if cost < np.inf:
+            masks[n_ok], costs[n_ok] = mask, cost
+            last[n_ok] = nodes[order[n_stops - 1] + 1] if n_stops else 0
+            n_ok += 1
+    rank = np.argsort(masks[:n_ok])
+    return masks[:n_ok][rank], costs[:n_ok][rank], last[:n_ok][rank]

@@ -27,10 +27,30 @@ def require_pool_legs(snapshot: Snapshot, legs: LegTimes) -> None:
     legs.require([r.destination for r in pool], [r.latest_dropoff_s for r in pool])
 
 
-def require_onboard_legs(vehicles: list[Vehicle], legs: LegTimes) -> None:
-    """Searches into the dropoff links of the passengers on board `vehicles`."""
-    on = [p for v in vehicles for p in v.onboard]
-    legs.require([p.request.destination for p in on], [p.deadline_s for p in on])
+def require_onboard_legs(
+    snapshot: Snapshot, involved: list[int], candidates: dict[int, list[int]], legs: LegTimes
+) -> None:
+    """Searches into the dropoff links of the passengers on board the `involved` vehicles.
+
+    Only legs from the vehicle's own link, its other dropoffs and its candidate
+    requests' stops are ever asked of these rows, so each search stops once
+    those are settled.
+    """
+    targets: list[int] = []
+    deadlines: list[float] = []
+    needed: list[NDArray[np.int64]] = []
+    for vi in involved:
+        v = snapshot.vehicles[vi]
+        if not v.onboard:
+            continue
+        reqs = [snapshot.pool[r] for r in candidates.get(vi, [])]
+        sources = np.array([v.link] + [p.request.destination for p in v.onboard]
+                           + [x for r in reqs for x in (r.origin, r.destination)])  # fmt: skip
+        for p in v.onboard:
+            targets.append(p.request.destination)
+            deadlines.append(p.deadline_s)
+            needed.append(sources)
+    legs.require(targets, deadlines, needed)
 
 
 def reachable_vehicles(

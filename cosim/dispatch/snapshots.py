@@ -1,9 +1,9 @@
 """Synthetic dispatch snapshots, for the benchmark and the invariant tests.
 
 Vehicles stand on links drawn from trip origins, part way along them. A share
-of them carry 1 to 3 passengers bound for trip destinations, each part way
-through their ride (at most 10 minutes from their destinations) with up to a
-quarter of the delay limit already accrued. The pool holds the epoch's new
+of them carry 1 to 3 passengers bound for trip destinations at most 10 minutes
+away, with limits that leave each passenger up to half the delay limit of
+slack over a nearest-first delivery plan. The pool holds the epoch's new
 requests and some carried over from the last two epochs, all drawn from the
 given trip ends.
 """
@@ -41,22 +41,27 @@ def synthetic_snapshot(
     vehicles = []
     k = 0
     for i, link in enumerate(v_links.tolist()):
+        remaining_s = float(rng.uniform(0, link_time[link]))
         onboard: list[Onboard] = []
         if k < carrying.size and carrying[k] == i:
             row = to_dest[k]
             k += 1
             near = destinations[row[destinations] <= 600.0]  # plausible for one shared ride
-            for j in range(int(rng.integers(1, min(3, capacity) + 1)) if near.size else 0):
-                dest = int(rng.choice(near))
-                remaining = float(row[dest])
-                ridden = float(rng.uniform(0, 400))
-                accrued = float(rng.uniform(0, max_delay_s / 4))
-                direct = ridden + remaining
-                t_pick = t_s - ridden - accrued
+            n_on = int(rng.integers(1, min(3, capacity) + 1)) if near.size else 0
+            dests = sorted({int(d) for d in rng.choice(near, n_on)}, key=lambda d: row[d])
+            # The vehicle's current plan: nearest destination first. Each passenger's limit
+            # leaves some slack over that plan, as an earlier epoch's plan would have.
+            t = t_s + remaining_s
+            prev_row = row
+            for j, dest in enumerate(dests):
+                t += float(prev_row[dest])
+                prev_row = oracle.from_links([dest])[0] if j + 1 < len(dests) else prev_row
+                direct = float(rng.uniform(0, 400)) + float(row[dest])
+                deadline = t + float(rng.uniform(0, max_delay_s / 2))
+                t_pick = min(deadline - direct - max_delay_s, t_s - 1.0)
                 r = Request(f"on{i}.{j}", t_pick - rng.uniform(0, max_wait_s), -1, dest,
                             direct, t_pick, direct + max_delay_s)  # fmt: skip
                 onboard.append(Onboard(r, t_pick))
-        remaining_s = float(rng.uniform(0, link_time[link]))
         vehicles.append(Vehicle(f"v{i}", link, remaining_s, capacity, tuple(onboard)))
     n_old = round(n_new * carried_over)
     pick = rng.choice(origins.size, size=n_new + n_old, replace=False)

@@ -11,16 +11,23 @@ vehicle's is the empty plan.
 
 from __future__ import annotations
 
-import itertools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
 
 from cosim.dispatch.legs import LegTimes
 from cosim.dispatch.model import Onboard, Request, Snapshot, Stop, Vehicle
-from cosim.dispatch.routing import Problem, build_problem, route_stops, solve, stop_links
+from cosim.dispatch.routing import (
+    Problem,
+    build_problem,
+    route_layer,
+    route_stops,
+    solve,
+    stop_links,
+)
+
+MAX_CANDIDATES = 62  # requests per vehicle (lowest pool indices): trips are bit masks
 
 
 @dataclass(frozen=True)
@@ -28,7 +35,7 @@ class Trip:
     vehicle: int  # index into snapshot.vehicles
     requests: tuple[int, ...]  # indices into snapshot.pool, sorted
     cost_s: float  # wait + delay of everyone in the vehicle under this plan
-    stops: tuple[Stop, ...]
+    end_link: int  # the plan's last stop (the vehicle's own link if it has none)
     late_onboard: bool = False  # the passengers on board cannot all arrive in time any more
 
 
@@ -43,15 +50,20 @@ def route_trip(
     return route.cost_s, route_stops(problem, route)
 
 
+def trip_stops(trip: Trip, snapshot: Snapshot, legs: LegTimes) -> tuple[Stop, ...]:
+    """The stops of a trip, routed again (only the chosen trips need them)."""
+    vehicle = snapshot.vehicles[trip.vehicle]
+    if trip.late_onboard:
+        vehicle = _relaxed(vehicle)
+    planned = route_trip(vehicle, [snapshot.pool[r] for r in trip.requests], legs, snapshot.t_s)
+    if planned is None:  # the same legs and limits made it feasible a moment ago
+        raise RuntimeError(f"vehicle {vehicle.id}: trip {trip.requests} is no longer feasible")
+    return planned[1]
+
+
 def _problem(vehicle: Vehicle, requests: list[Request], legs: LegTimes, t_now_s: float) -> Problem:
     stops = stop_links(vehicle, requests)
     return build_problem(vehicle, requests, t_now_s, legs.legs(vehicle.link, stops))
-
-
-def base_trip(vehicle: Vehicle, index: int, legs: LegTimes, t_now_s: float) -> Trip | None:
-    """The plan with no new requests, or None if a passenger on board will be late."""
-    planned = route_trip(vehicle, [], legs, t_now_s)
-    return None if planned is None else Trip(index, (), planned[0], planned[1])
 
 
 def late_trips(vehicles: dict[int, Vehicle], legs: LegTimes, t_now_s: float) -> list[Trip]:
@@ -60,24 +72,31 @@ def late_trips(vehicles: dict[int, Vehicle], legs: LegTimes, t_now_s: float) -> 
     Traffic got worse: the deadlines are dropped and everyone is delivered in the
     cheapest order. Such a vehicle takes no new requests this epoch.
     """
-    # Unbounded searches into their dropoffs, so that every leg has its true length.
-    dropoffs = [p.request.destination for v in vehicles.values() for p in v.onboard]
-    legs.require(dropoffs, [np.inf] * len(dropoffs))
+    # Unbounded searches into their dropoffs, so that every leg has its true length; only
+    # legs from the vehicle and between its own dropoffs are needed.
+    dropoffs, needed = [], []
+    for v in vehicles.values():
+        own = np.array([v.link] + [p.request.destination for p in v.onboard], dtype=np.int64)
+        dropoffs += [p.request.destination for p in v.onboard]
+        needed += [own] * len(v.onboard)
+    legs.require(dropoffs, [np.inf] * len(dropoffs), needed)
     out = []
     for index, vehicle in vehicles.items():
-        relaxed = Vehicle(vehicle.id, vehicle.link, vehicle.remaining_s, vehicle.capacity,
-                          tuple(Onboard(_unlimited(p.request), p.t_pickup_s)
-                                for p in vehicle.onboard))  # fmt: skip
-        problem = _problem(relaxed, [], legs, t_now_s)
+        problem = _problem(_relaxed(vehicle), [], legs, t_now_s)
         route = solve(problem)
         if route is None:  # a dropoff is unreachable, which a strongly connected net rules out
             raise RuntimeError(f"vehicle {vehicle.id}: no route to its passengers' destinations")
-        out.append(Trip(index, (), route.cost_s, route_stops(problem, route), late_onboard=True))
+        end = int(problem.links[route.order[-1]])
+        out.append(Trip(index, (), route.cost_s, end, late_onboard=True))
     return out
 
 
-def _unlimited(r: Request) -> Request:
-    return Request(r.id, r.t_request_s, r.origin, r.destination, r.direct_s, np.inf, np.inf)
+def _relaxed(vehicle: Vehicle) -> Vehicle:
+    """The vehicle with its passengers' deadlines dropped."""
+    return replace(vehicle, onboard=tuple(
+        Onboard(replace(p.request, latest_pickup_s=np.inf, max_ride_s=np.inf), p.t_pickup_s)
+        for p in vehicle.onboard
+    ))  # fmt: skip
 
 
 def enumerate_trips(
@@ -103,53 +122,57 @@ def enumerate_trips(
     late: dict[int, Vehicle] = {}
     for vi in involved:
         vehicle = snapshot.vehicles[vi]
-        base = base_trip(vehicle, vi, legs, t_now)
-        if base is None:
+        cands = sorted(candidates.get(vi, []))[:MAX_CANDIDATES]
+        size_cap = vehicle.capacity if max_size is None else min(max_size, vehicle.capacity)
+        grown = _grow(vehicle, [snapshot.pool[r] for r in cands], cands, pairs, legs, t_now,
+                      size_cap=size_cap, budget_s=budget_s)  # fmt: skip
+        if not grown or grown[0][0] != 0:  # no base plan: someone on board will be late
             late[vi] = vehicle
             continue
-        trips.append(base)
-        start = time.perf_counter()
-        size_cap = vehicle.capacity if max_size is None else min(max_size, vehicle.capacity)
-        feasible: dict[tuple[int, ...], Trip] = {}
-        for ri in sorted(candidates.get(vi, [])):
-            planned = route_trip(vehicle, [snapshot.pool[ri]], legs, t_now)
-            if planned is not None:
-                feasible[(ri,)] = Trip(vi, (ri,), *planned)
-        n_rv += len(feasible)
-        layer = sorted(feasible)
-        singles = [key[0] for key in layer]
-        for _size in range(2, size_cap + 1):
-            if time.perf_counter() - start > budget_s:
-                break
-            grown: list[tuple[int, ...]] = []
-            for key in layer:
-                for ri in singles:
-                    if ri <= key[-1]:
-                        continue
-                    combo = (*key, ri)
-                    if not _subsets_feasible(combo, feasible, pairs):
-                        continue
-                    planned = route_trip(vehicle, [snapshot.pool[i] for i in combo], legs, t_now)
-                    if planned is not None:
-                        feasible[combo] = Trip(vi, combo, *planned)
-                        grown.append(combo)
-            layer = grown
-            if not layer:
-                break
-        trips.extend(feasible[key] for key in sorted(feasible, key=lambda k: (len(k), k)))
+        for mask, cost, end_link in grown:
+            requests = tuple(cands[c] for c in range(len(cands)) if (mask >> c) & 1)
+            trips.append(Trip(vi, requests, cost, end_link))
+            n_rv += len(requests) == 1
     trips.extend(late_trips(late, legs, t_now))
     return trips, n_rv
 
 
-def _subsets_feasible(
-    combo: tuple[int, ...], feasible: dict[tuple[int, ...], Trip], pairs: set[tuple[int, int]]
-) -> bool:
-    if len(combo) == 2:
-        return combo in pairs
-    return all(sub in feasible for sub in itertools.combinations(combo, len(combo) - 1))
-
-
-def trip_arrays(trips: list[Trip]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Vehicle index and cost per trip."""
-    return (np.array([t.vehicle for t in trips], dtype=np.int64),
-            np.array([t.cost_s for t in trips], dtype=np.float64))  # fmt: skip
+def _grow(
+    vehicle: Vehicle, requests: list[Request], pool_index: list[int],
+    pairs: set[tuple[int, int]], legs: LegTimes, t_now_s: float, *, size_cap: int,
+    budget_s: float,
+) -> list[tuple[int, float, int]]:  # fmt: skip
+    """(candidate mask, cost, end link) of every feasible trip, layer by layer from the
+    base plan (mask 0), which comes first if it is feasible."""
+    start = time.perf_counter()
+    on = vehicle.onboard
+    stops = stop_links(vehicle, requests)
+    leg_full = legs.legs(vehicle.link, stops)
+    links = np.concatenate([[vehicle.link], stops])
+    n = len(requests)
+    pair_ok = np.zeros((n, n), dtype=np.bool_)
+    for a in range(n):
+        for b in range(a + 1, n):
+            key = (pool_index[a], pool_index[b])
+            pair_ok[a, b] = pair_ok[b, a] = key in pairs
+    args = (
+        t_now_s + vehicle.remaining_s, leg_full, len(on),
+        np.array([p.deadline_s for p in on], dtype=np.float64),
+        np.array([p.request.cost_base_s for p in on], dtype=np.float64),
+        np.array([r.latest_pickup_s for r in requests]),
+        np.array([r.max_ride_s for r in requests]),
+        np.array([r.cost_base_s for r in requests]),
+        vehicle.capacity,
+    )  # fmt: skip
+    out: list[tuple[int, float, int]] = []
+    prev = np.zeros(0, dtype=np.int64)
+    for size in range(0, min(size_cap, n) + 1):
+        if size > 1 and (prev.size == 0 or time.perf_counter() - start > budget_s):
+            break
+        if size == 1 and not out:
+            break  # the base plan is infeasible
+        masks, costs, last = route_layer(*args, prev, pair_ok, size)
+        ends = np.where(masks == 0, vehicle.link, links[last])
+        out += zip(masks.tolist(), costs.tolist(), ends.tolist(), strict=True)
+        prev = masks
+    return out
