@@ -118,7 +118,7 @@ def small_snapshot(oracle, trip_ends, seed: int, **kw) -> Snapshot:
 
 
 def test_trip_enumeration_finds_every_feasible_trip(oracle, trip_ends) -> None:
-    snap = small_snapshot(oracle, trip_ends, 3, n_vehicles=40, n_new=10)
+    snap = small_snapshot(oracle, trip_ends, 3, n_vehicles=60, n_new=16)
     legs = LegTimes(oracle, snap.t_s)
     require_pool_legs(snap, legs)
     reach = reachable_vehicles(snap, legs)
@@ -134,12 +134,14 @@ def test_trip_enumeration_finds_every_feasible_trip(oracle, trip_ends) -> None:
     # Brute force: every subset (up to 3) of the requests each vehicle can reach, routed.
     expected = set()
     for vi in involved:
-        for size in (1, 2, 3):
+        free = snap.vehicles[vi].capacity - len(snap.vehicles[vi].committed)
+        for size in range(1, min(3, free) + 1):
             for combo in itertools.combinations(sorted(candidates[vi]), size):
                 requests = [snap.pool[r] for r in combo]
                 if route_trip(snap.vehicles[vi], requests, legs, snap.t_s) is not None:
                     expected.add((vi, combo))
     assert expected and {f for f in found if len(f[1]) <= 3} == expected
+    assert any(snap.vehicles[v].committed for v, _ in expected)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -147,14 +149,24 @@ def test_epoch_invariants(oracle, trip_ends, seed: int) -> None:
     snap = small_snapshot(oracle, trip_ends, seed)
     cfg = DispatchConfig()
     result = make_policy("reactive", oracle, cfg)(snap)
-    pool = {r.id: r for r in snap.pool}
+    pool = {r.id: r for r in snap.pool} | {r.id: r for v in snap.vehicles for r in v.committed}
     vehicles = {v.id: v for v in snap.vehicles}
     picked = [rid for plan in result.plans.values() for rid in plan.pickups]
     assert len(picked) == len(set(picked)), "a request in two plans"
+    committed = {r.id: v.id for v in snap.vehicles for r in v.committed}
+    assert committed, "the snapshot should exercise committed requests"
+    for vid, plan in result.plans.items():
+        stops = {(s.request_id, s.kind) for s in plan.stops}
+        for rid, owner in committed.items():
+            if owner == vid:  # a vehicle keeps its committed requests, pickup and dropoff
+                assert {(rid, "pickup"), (rid, "dropoff")} <= stops
+            else:
+                assert (rid, "pickup") not in stops
     # Every request ends the epoch in exactly one place.
     places = [set(picked), set(result.rejected), set(result.unassigned)]
-    assert sum(len(p) for p in places) == len(pool)
-    assert set().union(*places) == set(pool)
+    in_pool = {r.id for r in snap.pool}
+    assert sum(len(p) for p in places) == len(in_pool)
+    assert set().union(*places) == in_pool
     for vid, plan in result.plans.items():
         v = vehicles[vid]
         load = len(v.onboard)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -153,3 +154,18 @@ def test_dp_matches_brute_force_with_tight_ride_limits(seed: int) -> None:
     expected = brute_force(vehicle, requests, t_now, leg)
     got = math.inf if route is None else route.cost_s
     assert (math.isinf(got) and math.isinf(expected)) or math.isclose(got, expected, abs_tol=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.data())
+def test_committed_requests_route_like_new_ones(data: st.DataObject) -> None:
+    vehicle, requests, t_now, leg = instance(data.draw)
+    if not requests:
+        return
+    k = data.draw(st.integers(1, len(requests)))
+    holding = replace(vehicle, committed=tuple(requests[:k]))
+    a = solve(build_problem(holding, requests[k:], t_now, leg))
+    b = solve(build_problem(vehicle, requests, t_now, leg))
+    assert (a is None) == (b is None)
+    if a is not None and b is not None:
+        assert a.cost_s == b.cost_s

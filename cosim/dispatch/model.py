@@ -82,6 +82,9 @@ class Vehicle:
     remaining_s: float  # until the downstream end of `link`
     capacity: int
     onboard: tuple[Onboard, ...] = ()
+    # Requests given to this vehicle earlier and not yet picked up that it must keep: SUMO
+    # (1.28) cannot take a dispatched reservation back from a taxi. Every plan serves them.
+    committed: tuple[Request, ...] = ()
 
     @property
     def free_seats(self) -> int:
@@ -110,6 +113,7 @@ class Snapshot:
 
     t_s: float
     vehicles: tuple[Vehicle, ...]
-    pool: tuple[Request, ...]  # new requests and those not yet picked up
-    # Requests not yet picked up that an earlier epoch gave to a vehicle: request -> vehicle.
+    pool: tuple[Request, ...]  # new requests and those not yet picked up, except committed ones
+    # Pool requests an earlier epoch gave to a vehicle, which may still move to another one:
+    # request -> vehicle. (Requests that may not move are the vehicles' `committed`.)
     assigned: Mapping[str, str] = field(default_factory=dict)

@@ -170,7 +170,9 @@ class Dispatcher:
         for v in vehicles:  # vehicles that lost their assignment are told to stop
             if v.id in previously and v.id not in plans:
                 plans[v.id] = Plan(v.id, (), 0.0)
-        idle = [i for i, v in enumerate(vehicles) if i not in busy and not v.onboard]
+        idle = [
+            i for i, v in enumerate(vehicles) if i not in busy and not v.onboard and not v.committed
+        ]
         rb = rebalance(snapshot, legs, result.unassigned, idle, reject_after_s=cfg.reject_after_s)
         for vi, plan in rb.plans.items():
             plans[vehicles[vi].id] = plan

@@ -63,7 +63,7 @@ class Route:
 def stop_links(vehicle: Vehicle, requests: Sequence[Request]) -> NDArray[np.int64]:
     """The links of the stops of `build_problem`, in its stop order."""
     links = [p.request.destination for p in vehicle.onboard]
-    for r in requests:
+    for r in (*vehicle.committed, *requests):
         links += [r.origin, r.destination]
     return np.asarray(links, dtype=np.int64)
 
@@ -71,12 +71,14 @@ def stop_links(vehicle: Vehicle, requests: Sequence[Request]) -> NDArray[np.int6
 def build_problem(
     vehicle: Vehicle, requests: Sequence[Request], t_now_s: float, leg_s: NDArray[np.float64]
 ) -> Problem:
-    """Stops: the onboard passengers' dropoffs, then each request's pickup and dropoff.
+    """Stops: the onboard passengers' dropoffs, then the pickup and dropoff of each of the
+    vehicle's committed requests and of each of `requests`.
 
     `leg_s` is the (1 + S, 1 + S) matrix of travel times between the vehicle's
     link (node 0) and the links of `stop_links(vehicle, requests)`.
     """
     onboard: tuple[Onboard, ...] = vehicle.onboard
+    requests = [*vehicle.committed, *requests]
     n_on, n_new = len(onboard), len(requests)
     kind = np.array([DROPOFF] * n_on + [PICKUP, DROPOFF] * n_new, dtype=np.int64)
     pax = np.array(list(range(n_on)) + [n_on + i for i in range(n_new) for _ in (0, 1)],
@@ -307,36 +309,40 @@ def route_layer(
     t0: float, leg_full: NDArray[np.float64], n_on: int, on_deadline: NDArray[np.float64],
     on_base: NDArray[np.float64], c_pick_dl: NDArray[np.float64], c_ride: NDArray[np.float64],
     c_base: NDArray[np.float64], capacity: int, prev: NDArray[np.int64],
-    pair_ok: NDArray[np.bool_], size: int,
+    pair_ok: NDArray[np.bool_], n_fixed: int, size: int,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # fmt: skip
-    """Route every set of `size` candidate requests whose subsets of `size` - 1 are all in
-    `prev` (sorted bit masks; pairs must also be `pair_ok`), for one vehicle.
+    """Route every set of `size` candidate requests that holds the first `n_fixed` (the
+    vehicle's committed ones) and whose subsets of `size` - 1 with them are all in `prev`
+    (sorted bit masks; two extra requests must also be `pair_ok`), for one vehicle.
 
     `leg_full` is over the vehicle (node 0), its onboard dropoffs (1..n_on) and each
     candidate c's pickup (1 + n_on + 2c) and dropoff (2 + n_on + 2c). Returns the
     feasible sets as sorted masks, their costs and the full-node index of their last stop.
+    Call it with size = n_fixed first (the base plan), then one more each time.
     """
     n_c = c_pick_dl.size
-    todo = [np.int64(0)]  # size 0: the vehicle's base plan
-    if size > 0:
+    one = np.int64(1)
+    fixed = (one << n_fixed) - one
+    todo = [fixed]
+    if size > n_fixed:
         todo.pop()
-    if size == 1:
-        for c in range(n_c):
-            todo.append(np.int64(1) << c)
-    else:
+    if size == n_fixed + 1:
+        for c in range(n_fixed, n_c):
+            todo.append(fixed | (one << c))
+    elif size > n_fixed + 1:
         for m in prev:
-            hi = 63 - 1
+            hi = 62
             while not (m >> hi) & 1:
                 hi -= 1
             for c in range(hi + 1, n_c):
-                new = m | (np.int64(1) << c)
-                if size == 2:
+                new = m | (one << c)
+                if size == n_fixed + 2:
                     if not pair_ok[hi, c]:
                         continue
                 else:
                     ok = True
-                    for b in range(n_c):
-                        if (new >> b) & 1 and b != c and not _has(prev, new & ~(np.int64(1) << b)):
+                    for b in range(n_fixed, n_c):
+                        if (new >> b) & 1 and b != c and not _has(prev, new & ~(one << b)):
                             ok = False
                             break
                     if not ok:

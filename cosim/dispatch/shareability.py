@@ -30,7 +30,8 @@ def require_pool_legs(snapshot: Snapshot, legs: LegTimes) -> None:
 def require_onboard_legs(
     snapshot: Snapshot, involved: list[int], candidates: dict[int, list[int]], legs: LegTimes
 ) -> None:
-    """Searches into the dropoff links of the passengers on board the `involved` vehicles.
+    """Searches into the stops the `involved` vehicles already have: their passengers'
+    dropoffs and their committed requests' pickups and dropoffs.
 
     Only legs from the vehicle's own link, its other dropoffs and its candidate
     requests' stops are ever asked of these rows, so each search stops once
@@ -41,15 +42,21 @@ def require_onboard_legs(
     needed: list[NDArray[np.int64]] = []
     for vi in involved:
         v = snapshot.vehicles[vi]
-        if not v.onboard:
+        if not v.onboard and not v.committed:
             continue
         reqs = [snapshot.pool[r] for r in candidates.get(vi, [])]
-        sources = np.array([v.link] + [p.request.destination for p in v.onboard]
-                           + [x for r in reqs for x in (r.origin, r.destination)])  # fmt: skip
+        own = stop_links(v, [])
+        sources = np.concatenate(
+            [[v.link], own, [x for r in reqs for x in (r.origin, r.destination)]]
+        )
         for p in v.onboard:
             targets.append(p.request.destination)
             deadlines.append(p.deadline_s)
             needed.append(sources)
+        for r in v.committed:
+            targets += [r.origin, r.destination]
+            deadlines += [r.latest_pickup_s, r.latest_dropoff_s]
+            needed += [sources, sources]
     legs.require(targets, deadlines, needed)
 
 

@@ -5,10 +5,13 @@ of them carry 1 to 3 passengers bound for trip destinations at most 10 minutes
 away, with limits that leave each passenger up to half the delay limit of
 slack over a nearest-first delivery plan. The pool holds the epoch's new
 requests and some carried over from the last two epochs, all drawn from the
-given trip ends.
+given trip ends; half of the carried-over ones are committed to the nearest
+vehicle with room (dispatched in SUMO, so they cannot move).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +31,7 @@ def synthetic_snapshot(
     capacity: int = 4,
     carrying_share: float = 0.4,
     carried_over: float = 0.5,
+    committed_share: float = 0.5,
     max_wait_s: float = 120.0,
     max_delay_s: float = 240.0,
     seed: int = 0,
@@ -67,7 +71,7 @@ def synthetic_snapshot(
     pick = rng.choice(origins.size, size=n_new + n_old, replace=False)
     direct_s = oracle.from_links(origins[pick])[np.arange(pick.size), destinations[pick]]
     t_req = np.concatenate([t_s - rng.uniform(0, 30, n_new), t_s - rng.uniform(30, 90, n_old)])
-    pool = tuple(
+    requests = [
         Request.make(
             f"r{j}",
             float(t_req[j]),
@@ -79,5 +83,22 @@ def synthetic_snapshot(
         )
         for j, p in enumerate(pick.tolist())
         if origins[p] != destinations[p]
-    )
-    return Snapshot(t_s, tuple(vehicles), pool)
+    ]
+    # Some carried-over requests were dispatched last epoch: committed to the nearest
+    # vehicle that had room for them (which may not make it in time any more).
+    pool: list[Request] = []
+    links = np.array([v.link for v in vehicles], dtype=np.int64)
+    taken: set[int] = set()
+    for r in requests:
+        if r.t_request_s >= t_s - 30 or rng.random() >= committed_share:
+            pool.append(r)
+            continue
+        arrive = oracle.to_links([r.origin], limit_s=max_wait_s)[0][links]
+        order = [int(v) for v in np.argsort(arrive) if np.isfinite(arrive[v]) and v not in taken]
+        room = [v for v in order if vehicles[v].free_seats > 0]
+        if not room:
+            pool.append(r)
+            continue
+        taken.add(room[0])
+        vehicles[room[0]] = replace(vehicles[room[0]], committed=(r,))
+    return Snapshot(t_s, tuple(vehicles), tuple(pool))

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from cosim.dispatch.legs import LegTimes
 from cosim.dispatch.model import Onboard, Request, Snapshot, Stop, Vehicle
@@ -67,19 +68,21 @@ def _problem(vehicle: Vehicle, requests: list[Request], legs: LegTimes, t_now_s:
 
 
 def late_trips(vehicles: dict[int, Vehicle], legs: LegTimes, t_now_s: float) -> list[Trip]:
-    """Base trips of vehicles whose passengers cannot all arrive in time any more.
+    """Base trips of vehicles whose passengers (or committed requests) cannot all be served
+    in time any more.
 
     Traffic got worse: the deadlines are dropped and everyone is delivered in the
     cheapest order. Such a vehicle takes no new requests this epoch.
     """
-    # Unbounded searches into their dropoffs, so that every leg has its true length; only
-    # legs from the vehicle and between its own dropoffs are needed.
-    dropoffs, needed = [], []
+    # Unbounded searches into their stops, so that every leg has its true length; only legs
+    # from the vehicle and between its own stops are needed.
+    targets: list[int] = []
+    needed: list[NDArray[np.int64]] = []
     for v in vehicles.values():
-        own = np.array([v.link] + [p.request.destination for p in v.onboard], dtype=np.int64)
-        dropoffs += [p.request.destination for p in v.onboard]
-        needed += [own] * len(v.onboard)
-    legs.require(dropoffs, [np.inf] * len(dropoffs), needed)
+        own = stop_links(v, [])
+        targets += own.tolist()
+        needed += [np.concatenate([[v.link], own])] * own.size
+    legs.require(targets, [np.inf] * len(targets), needed)
     out = []
     for index, vehicle in vehicles.items():
         problem = _problem(_relaxed(vehicle), [], legs, t_now_s)
@@ -92,11 +95,16 @@ def late_trips(vehicles: dict[int, Vehicle], legs: LegTimes, t_now_s: float) -> 
 
 
 def _relaxed(vehicle: Vehicle) -> Vehicle:
-    """The vehicle with its passengers' deadlines dropped."""
-    return replace(vehicle, onboard=tuple(
-        Onboard(replace(p.request, latest_pickup_s=np.inf, max_ride_s=np.inf), p.t_pickup_s)
-        for p in vehicle.onboard
-    ))  # fmt: skip
+    """The vehicle with the deadlines of its passengers and committed requests dropped."""
+    return replace(
+        vehicle,
+        onboard=tuple(Onboard(_unlimited(p.request), p.t_pickup_s) for p in vehicle.onboard),
+        committed=tuple(_unlimited(r) for r in vehicle.committed),
+    )
+
+
+def _unlimited(r: Request) -> Request:
+    return replace(r, latest_pickup_s=np.inf, max_ride_s=np.inf)
 
 
 def enumerate_trips(
@@ -122,15 +130,17 @@ def enumerate_trips(
     late: dict[int, Vehicle] = {}
     for vi in involved:
         vehicle = snapshot.vehicles[vi]
-        cands = sorted(candidates.get(vi, []))[:MAX_CANDIDATES]
+        n_fixed = len(vehicle.committed)
+        cands = sorted(candidates.get(vi, []))[: MAX_CANDIDATES - n_fixed]
         size_cap = vehicle.capacity if max_size is None else min(max_size, vehicle.capacity)
         grown = _grow(vehicle, [snapshot.pool[r] for r in cands], cands, pairs, legs, t_now,
                       size_cap=size_cap, budget_s=budget_s)  # fmt: skip
-        if not grown or grown[0][0] != 0:  # no base plan: someone on board will be late
+        if not grown or grown[0][0] != (1 << n_fixed) - 1:  # no base plan: someone will be late
             late[vi] = vehicle
             continue
         for mask, cost, end_link in grown:
-            requests = tuple(cands[c] for c in range(len(cands)) if (mask >> c) & 1)
+            extra = mask >> n_fixed
+            requests = tuple(cands[c] for c in range(len(cands)) if (extra >> c) & 1)
             trips.append(Trip(vi, requests, cost, end_link))
             n_rv += len(requests) == 1
     trips.extend(late_trips(late, legs, t_now))
@@ -146,15 +156,17 @@ def _grow(
     base plan (mask 0), which comes first if it is feasible."""
     start = time.perf_counter()
     on = vehicle.onboard
-    stops = stop_links(vehicle, requests)
+    stops = stop_links(vehicle, requests)  # the committed requests come first
     leg_full = legs.legs(vehicle.link, stops)
     links = np.concatenate([[vehicle.link], stops])
+    n_fixed = len(vehicle.committed)
+    index = [-1] * n_fixed + list(pool_index)
+    requests = [*vehicle.committed, *requests]
     n = len(requests)
     pair_ok = np.zeros((n, n), dtype=np.bool_)
-    for a in range(n):
+    for a in range(n_fixed, n):
         for b in range(a + 1, n):
-            key = (pool_index[a], pool_index[b])
-            pair_ok[a, b] = pair_ok[b, a] = key in pairs
+            pair_ok[a, b] = pair_ok[b, a] = (index[a], index[b]) in pairs
     args = (
         t_now_s + vehicle.remaining_s, leg_full, len(on),
         np.array([p.deadline_s for p in on], dtype=np.float64),
@@ -166,13 +178,14 @@ def _grow(
     )  # fmt: skip
     out: list[tuple[int, float, int]] = []
     prev = np.zeros(0, dtype=np.int64)
-    for size in range(0, min(size_cap, n) + 1):
-        if size > 1 and (prev.size == 0 or time.perf_counter() - start > budget_s):
+    for size in range(n_fixed, max(n_fixed, min(size_cap, n)) + 1):
+        if size > n_fixed + 1 and (prev.size == 0 or time.perf_counter() - start > budget_s):
             break
-        if size == 1 and not out:
+        if size == n_fixed + 1 and not out:
             break  # the base plan is infeasible
-        masks, costs, last = route_layer(*args, prev, pair_ok, size)
-        ends = np.where(masks == 0, vehicle.link, links[last])
+        masks, costs, last = route_layer(*args, prev, pair_ok, n_fixed, size)
+        no_stops = n_fixed == 0 and not on
+        ends = np.where((masks == 0) & no_stops, vehicle.link, links[last])
         out += zip(masks.tolist(), costs.tolist(), ends.tolist(), strict=True)
         prev = masks
     return out
