@@ -102,6 +102,81 @@ def _partition(args: argparse.Namespace) -> int:
     return 0
 
 
+SUMMARY_ROWS = [
+    ("requests_total", "requests"),
+    ("requests_served", "served"),
+    ("requests_rejected", "rejected"),
+    ("requests_unfinished", "unfinished"),
+    ("service_rate", "service rate"),
+    ("ontime_rate", "on-time rate"),
+    ("wait_mean_s", "mean wait (s)"),
+    ("wait_p95_s", "p95 wait (s)"),
+    ("delay_mean_s", "mean delay (s)"),
+    ("customers_per_vehicle_mean", "customers per vehicle"),
+    ("distance_per_served_km", "km per served customer"),
+    ("vkt_km", "fleet km"),
+    ("empty_km", "empty km"),
+    ("vehicles_used", "vehicles used"),
+    ("dispatch_time_p50_s", "dispatch p50 (s)"),
+    ("dispatch_time_p95_s", "dispatch p95 (s)"),
+    ("wall_time_s", "wall time (s)"),
+]
+
+
+def _table(summaries: list[dict], labels: list[str]) -> str:
+    """The summaries side by side, one row per key."""
+
+    def cell(v: object) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.3f}" if abs(v) < 10 else f"{v:.1f}"
+        return str(v)
+
+    width = max(12, *(len(label) for label in labels))
+    lines = [f"{'':<24}" + "".join(f"{label:>{width + 2}}" for label in labels)]
+    for key, name in SUMMARY_ROWS:
+        lines.append(f"{name:<24}" + "".join(f"{cell(s.get(key)):>{width + 2}}" for s in summaries))
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from cosim.simulation import CoSimulation
+
+    config = _config(args)
+    out = Path(args.out) if args.out else Path("results") / "runs" / config.run_id()
+    summary = CoSimulation(config, out).run()
+    label = f"{config.dispatch.policy}/{config.dispatch.travel_times}"
+    print(_table([summary], [label]))
+    print(
+        f"wrote {out}/summary.json, requests.csv, epochs.csv, events.jsonl, config.toml, figures/"
+    )
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    import json
+
+    from cosim._io import atomic_path, ensure_output_dir
+    from cosim.plots import plot_comparison
+
+    summaries, labels = [], []
+    for run in args.runs:
+        path = Path(run) / "summary.json"
+        try:
+            summaries.append(json.loads(path.read_text()))
+        except (OSError, ValueError) as exc:
+            raise CosimError(f"{path}: not a finished run ({' '.join(str(exc).split())})") from exc
+        labels.append(f"{summaries[-1].get('policy')}/{summaries[-1].get('travel_times')}")
+    print(_table(summaries, labels))
+    out = ensure_output_dir(Path(args.out) if args.out else Path(args.runs[0]))
+    fig, _ = plot_comparison(summaries, labels)
+    with atomic_path(out / "comparison.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
+    print(f"wrote {out}/comparison.png")
+    return 0
+
+
 def _add_config_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-c", "--config", metavar="FILE.toml", help="configuration file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -151,6 +226,27 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", metavar="DIR", help="output folder (default results/partition/<run id>)"
     )
     p.set_defaults(func=_partition)
+
+    p = sub.add_parser(
+        "run",
+        help="one co-simulation (the default scenario without options)",
+        description="SUMO meso with the fleet and the background traffic, dispatched every "
+        "epoch. Writes DIR/summary.json, requests.csv, epochs.csv, events.jsonl, config.toml "
+        "and figures/.",
+    )
+    _add_config_options(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default results/runs/<run id>)")
+    p.set_defaults(func=_run)
+
+    p = sub.add_parser(
+        "report",
+        help="a comparison table and figure for finished runs",
+        description="Read RUN_DIR/summary.json of each run; print a table side by side and "
+        "write comparison.png (into --out, default the first run's folder).",
+    )
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    p.add_argument("--out", metavar="DIR", help="where comparison.png goes")
+    p.set_defaults(func=_report)
     return parser
 
 

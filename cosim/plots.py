@@ -14,7 +14,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.ticker import FuncFormatter
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Mapping, Sequence
     from typing import Any
 
     from matplotlib.axes import Axes
@@ -201,3 +201,80 @@ def plot_cluster_tt_hist(
     ax.legend()
     fig.tight_layout()
     return fig, ax
+
+
+def run_figures(
+    outcomes: Sequence[Any],
+    log: Mapping[str, Sequence[Any]],
+    times_s: Sequence[float],
+    occupancy: Sequence[float],
+    *,
+    max_wait_s: float,
+    max_delay_s: float,
+) -> dict[str, tuple[Figure, Axes]]:
+    """The run's figures (paper Fig. 7): planned customers per vehicle over time, distance
+    per served customer over time, and the wait of customers served on time."""
+    out = {}
+    fig, ax = _figure(None, (8, 4))
+    ax.plot(np.asarray(times_s) / 3600.0, occupancy, "b-")
+    ax.set_xlabel("time of day (h)")
+    ax.set_ylabel("planned customers per operating vehicle")
+    fig.tight_layout()
+    out["customers_per_vehicle.png"] = (fig, ax)
+
+    fig, ax = _figure(None, (8, 4))
+    readings = sorted(((r.t_s, r.odometer_m, vid) for vid, rs in log.items() for r in rs))
+    last: dict[str, float] = {}
+    total, xs, ys = 0.0, [], []
+    drops = sorted(o.t_dropoff for o in outcomes if o.status == "served")
+    k = 0
+    for t, odo, vid in readings:
+        total += odo - last.get(vid, 0.0)
+        last[vid] = odo
+        while k < len(drops) and drops[k] <= t:
+            k += 1
+        if k:
+            xs.append(t / 3600.0)
+            ys.append(total / 1000.0 / k)
+    ax.plot(xs, ys, "g-")
+    ax.set_xlabel("time of day (h)")
+    ax.set_ylabel("fleet km per served customer (so far)")
+    fig.tight_layout()
+    out["distance_per_customer.png"] = (fig, ax)
+
+    fig, ax = _figure(None, (8, 4))
+    ontime = [
+        o.wait_s
+        for o in outcomes
+        if o.status == "served" and o.wait_s <= max_wait_s and o.delay_s <= max_delay_s
+    ]
+    served = sum(o.status == "served" for o in outcomes)
+    ax.hist(ontime, bins=list(np.linspace(0, max_wait_s, 25)), color="tab:blue")
+    ax.set_xlabel("wait (s)")
+    ax.set_ylabel("customers served on time")
+    ax.set_title(
+        f"{len(ontime)} of {served} served customers on time (of {len(outcomes)} requests)"
+    )
+    fig.tight_layout()
+    out["wait_ontime_hist.png"] = (fig, ax)
+    return out
+
+
+def plot_comparison(
+    summaries: Sequence[Mapping[str, Any]], labels: Sequence[str]
+) -> tuple[Figure, Any]:
+    """Side by side service rate, on-time rate, mean wait and km per served customer."""
+    keys = [
+        ("service_rate", "service rate"),
+        ("ontime_rate", "on-time rate"),
+        ("wait_mean_s", "mean wait (s)"),
+        ("distance_per_served_km", "km per served customer"),
+    ]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 4))
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        values = [s.get(key) or 0.0 for s in summaries]
+        ax.bar(range(len(values)), values, color="tab:blue")
+        ax.set_xticks(range(len(values)), labels, rotation=30, ha="right")
+        ax.set_title(title)
+    fig.tight_layout()
+    return fig, axes

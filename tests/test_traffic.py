@@ -70,14 +70,15 @@ def test_empty_roads_at_scale_zero(style_graph, routes) -> None:
     )
     assert run.stats.inserted == 0
     assert all(h.vehicles == 0 and h.speed_ratio == 1.0 for h in run.sampler.history)
-    np.testing.assert_array_equal(run.sampler.speeds_mps, style_graph.speed_limit_mps)
+    np.testing.assert_allclose(run.sampler.speeds_mps, style_graph.speed_limit_mps, rtol=1e-12)
 
 
-def test_sampler_smooths_and_reads_empty_links_as_free_flow() -> None:
-    free = np.array([10.0, 20.0, 30.0])
+def test_sampler_smooths_and_reads_empty_links_at_their_current_limit() -> None:
+    free = np.array([10.0, 20.0, 30.0, 30.0])
     sampler = SpeedSampler(free, smoothing=0.5)
-    out = sampler.update(30.0, np.array([4.0, 0.0, 99.0]), np.array([3, 2, 0]))
-    # link 0: (4 + 10) / 2; link 1: a standstill reads as the floor; link 2: empty = free flow
-    np.testing.assert_allclose(out, [7.0, 0.5 * (MIN_SPEED_MPS + 20.0), 30.0])
+    out = sampler.update(30.0, np.array([4.0, 0.0, 99.0, 6.0]), np.array([3, 2, 0, 0]))
+    # link 0: (4 + 10) / 2; link 1: a standstill reads as the floor; link 2: never above free
+    # flow; link 3: empty, but its limit was lowered to 6 m/s (a variable speed sign)
+    np.testing.assert_allclose(out, [7.0, 0.5 * (MIN_SPEED_MPS + 20.0), 30.0, 18.0])
     assert sampler.history[-1].vehicles == 5
     assert sampler.history[-1].speed_ratio == pytest.approx((3 * 0.4 + 2 * MIN_SPEED_MPS / 20) / 5)

@@ -60,13 +60,16 @@ def _ours(net: str, overrides: list[str], queue: mp.Queue) -> None:
     mds = MDS(part.dims, p=part.p).fit(distances)
     seconds["mds"] = time.perf_counter() - t
     t = time.perf_counter()
-    model = DPGMM(alpha=part.alpha, n_sweeps=part.sweeps, random_state=part.seed).fit(
-        mds.embedding_[points]
-    )
+    model = DPGMM(
+        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
+    ).fit(mds.embedding_[points])
     seconds["dpgmm"] = time.perf_counter() - t
     queue.put({
         "seconds": seconds, "peak_rss_mb": peak_rss_mb(),
-        "mape": mape(distances, mds.embedding_)[0], "k": model.n_clusters_, "dims": part.dims,
+        "mape": mape(distances, mds.embedding_)[0], "dims": part.dims,
+        # K as `cosim partition` counts regions: components with enough trip ends.
+        "k": int((model.counts_ >= part.min_region_points).sum()),
+        "components": model.n_clusters_,
         "fitted_points": mds.embedding_[points],
     })  # fmt: skip
 
@@ -122,7 +125,7 @@ def main() -> int:
         "bench": "partition", "network": args.input.name, "links": summary["n_links"],
         "seconds": {k: round(v, 2) for k, v in ours["seconds"].items()}, "total_s": round(total, 2),
         "peak_rss_mb": round(ours["peak_rss_mb"], 1), "dims": ours["dims"],
-        "mape": round(ours["mape"], 4), "k": ours["k"],
+        "mape": round(ours["mape"], 4), "k": ours["k"], "components": ours["components"],
         "peer_smacof_s": round(peer_mds["seconds"], 2),
         "peer_smacof_mape": round(peer_mds["mape"], 4),
         "peer_smacof_peak_rss_mb": round(peer_mds["peak_rss_mb"], 1),

@@ -89,13 +89,22 @@ class LegTimes:
         return link in self._row
 
     def into(self, link: int) -> NDArray[np.float64]:
-        """Time from every link to `link` (inf beyond its search limit)."""
-        return self._table[self._row[link]]
+        """Time from every link to `link` (inf beyond its search limit, and everywhere if
+        it was never required: its deadline had passed)."""
+        row = self._row.get(link)
+        return np.full(self._table.shape[1], np.inf) if row is None else self._table[row]
 
     def matrix(self, sources: ArrayLike, targets: Iterable[int]) -> NDArray[np.float64]:
-        """(len(sources), len(targets)) times; every target must have been required."""
-        rows = [self._row[t] for t in targets]
-        return self._table[rows][:, np.asarray(sources, dtype=np.int64)].T
+        """(len(sources), len(targets)) times; inf into a target never required (its
+        deadline had passed, so no leg into it can be used)."""
+        targets = list(targets)
+        src = np.asarray(sources, dtype=np.int64)
+        known = [k for k, t in enumerate(targets) if t in self._row]
+        out = np.full((src.size, len(targets)), np.inf)
+        if known:
+            rows = [self._row[targets[k]] for k in known]
+            out[:, known] = self._table[rows][:, src].T
+        return out
 
     def legs(self, start: int, stops: NDArray[np.int64]) -> NDArray[np.float64]:
         """The (1 + S, 1 + S) leg matrix of `cosim.dispatch.routing`: node 0 is `start`."""

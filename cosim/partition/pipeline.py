@@ -92,14 +92,7 @@ def run_partition(
         return time.perf_counter()
 
     t = stage("shortest paths")
-    oracle_eq5 = TravelTimeOracle(graph, weighting="capacity")
-    raw = _cached(
-        cache / f"{_digest(net_key, 'eq5')}.apsp.npy", lambda: oracle_eq5.all_pairs(processes=None)
-    )
-    try:
-        distances = symmetrize(raw)
-    except ValueError as exc:
-        raise NetworkError(f"{net_path}: {exc}") from exc
+    distances = _distances(graph, net_path, net_key, cache)
     seconds["shortest_paths"] = time.perf_counter() - t
     bar.update()
 
@@ -117,10 +110,7 @@ def run_partition(
     bar.update()
 
     t = stage("MDS")
-    embedding = _cached(
-        cache / f"{_digest(net_key, part.dims, part.p)}.mds.npy",
-        lambda: MDS(part.dims, p=part.p).fit(distances).embedding_,
-    )
+    embedding = _embedding(distances, net_key, cache, part)
     mds_mape, pairs = mape(distances, embedding, max_pairs=MAPE_PAIRS, random_state=part.seed)
     seconds["mds"] = time.perf_counter() - t
     bar.update()
@@ -134,15 +124,7 @@ def run_partition(
     bar.update()
 
     t = stage("regions")
-    # A component holding a handful of outlying trip ends would claim links as a region of
-    # its own and count towards K; such components take no part in the region assignment.
-    log_pred = model.log_predictive(embedding)
-    big = model.counts_ >= part.min_region_points
-    if not big.any():
-        big = model.counts_ == model.counts_.max()
-    link_region = np.argmax(np.where(big, log_pred, -np.inf), axis=1)
-    used = np.unique(link_region)
-    link_region = np.searchsorted(used, link_region)  # regions without links are dropped
+    link_region, used = _regions(model, embedding, part.min_region_points)
     centres = centre_links(embedding, model.means_[used], link_region)
     seconds["regions"] = time.perf_counter() - t
     bar.update()
@@ -208,6 +190,60 @@ def run_partition(
     return PartitionResult(
         graph, summary, link_region, centres, sweep, comparison, per_cluster, seconds
     )
+
+
+def _distances(graph: LinkGraph, net_path: Path, net_key: str, cache: Path) -> NDArray[Any]:
+    """Symmetrized shortest paths on the eq. 5 graph (cached)."""
+    oracle_eq5 = TravelTimeOracle(graph, weighting="capacity")
+    raw = _cached(
+        cache / f"{_digest(net_key, 'eq5')}.apsp.npy", lambda: oracle_eq5.all_pairs(processes=None)
+    )
+    try:
+        return symmetrize(raw)
+    except ValueError as exc:
+        raise NetworkError(f"{net_path}: {exc}") from exc
+
+
+def _embedding(distances: NDArray[Any], net_key: str, cache: Path, part: Any) -> NDArray[Any]:
+    return _cached(
+        cache / f"{_digest(net_key, part.dims, part.p)}.mds.npy",
+        lambda: MDS(part.dims, p=part.p).fit(distances).embedding_,
+    )
+
+
+def _regions(
+    model: DPGMM, embedding: NDArray[Any], min_points: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Every link's region (0..K-1) and the components that became regions."""
+    # A component holding a handful of outlying trip ends would claim links as a region of
+    # its own and count towards K; such components take no part in the region assignment.
+    log_pred = model.log_predictive(embedding)
+    big = model.counts_ >= min_points
+    if not big.any():
+        big = model.counts_ == model.counts_.max()
+    link_region = np.argmax(np.where(big, log_pred, -np.inf), axis=1)
+    used = np.unique(link_region)
+    return np.searchsorted(used, link_region), used  # regions without links are dropped
+
+
+def link_regions(config: Config, net_path: Path, graph: LinkGraph) -> NDArray[np.int64]:
+    """The DPGMM regions of every link, as `cosim partition` makes them (cached)."""
+    from cosim.traffic.background import cache_dir
+
+    cache = cache_dir() / "partition"
+    net_key = file_digest(net_path)
+    part = config.partition
+    key = _digest(net_key, config.to_dict()["partition"], config.to_dict()["demand"], "regions")
+    path = cache / f"{key}.regions.npy"
+    if path.exists():
+        return np.load(path)
+    embedding = _embedding(_distances(graph, net_path, net_key, cache), net_key, cache, part)
+    point_links, _ = _trip_ends(config, graph)
+    model = DPGMM(
+        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
+    ).fit(embedding[point_links])
+    regions, _ = _regions(model, embedding, part.min_region_points)
+    return _cached(path, lambda: regions.astype(np.int64))
 
 
 def _trip_ends(config: Config, graph: LinkGraph) -> tuple[NDArray[np.int64], NDArray[np.str_]]:

@@ -45,9 +45,12 @@ class SpeedSampler:
     def update(
         self, t_s: float, raw_mps: NDArray[np.float64], counts: NDArray[np.int64]
     ) -> NDArray[np.float64]:
-        """Fold one reading in; returns the smoothed speeds."""
-        reading = np.where(counts > 0, raw_mps, self.free_flow_mps)
-        reading = np.clip(reading, MIN_SPEED_MPS, self.free_flow_mps)
+        """Fold one reading in; returns the smoothed speeds.
+
+        SUMO reports an empty link's current speed limit as its mean speed, which
+        is free flow unless something (a variable speed sign) lowered it.
+        """
+        reading = np.clip(raw_mps, MIN_SPEED_MPS, self.free_flow_mps)
         self.last_reading_mps = reading
         self.speeds_mps = self.smoothing * reading + (1.0 - self.smoothing) * self.speeds_mps
         self.history.append(summarize(t_s, reading, counts, self.free_flow_mps))

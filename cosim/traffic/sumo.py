@@ -3,10 +3,18 @@
 One `SumoKernel` wraps one mesoscopic SUMO run: start, advance, read link
 states in one batch, close. libsumo holds a single simulation per process,
 so kernels are used one at a time (the class refuses a second while one runs).
+
+The fleet are taxis (SUMO's taxi device) of one vehicle type with zero pickup
+and dropoff durations: re-dispatching a taxi while one of those stops is in
+progress kills the process in meso (DESIGN.md 4b), and a zero duration leaves
+no such window open. Each taxi starts with a 1 s stop at the end of its start
+link, without which a taxi on a one-link route leaves the network before its
+idle behaviour begins. Requests are persons with one taxi ride.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +39,59 @@ MESO_OPTIONS = [
     "--no-warnings", "true",
     "--duration-log.disable", "true",
 ]  # fmt: skip
+
+
+TAXI_TYPE = "cosim_taxi"
+
+
+def taxi_type_xml(capacity: int) -> str:
+    """An additional file with the fleet's vehicle type."""
+    return (
+        "<additional>\n"
+        f'  <vType id="{TAXI_TYPE}" vClass="passenger" personCapacity="{int(capacity)}">\n'
+        '    <param key="has.taxi.device" value="true"/>\n'
+        '    <param key="device.taxi.pickUpDuration" value="0"/>\n'
+        '    <param key="device.taxi.dropOffDuration" value="0"/>\n'
+        "  </vType>\n"
+        "</additional>\n"
+    )
+
+
+def taxi_options(dispatcher: str, *, period_s: float) -> list[str]:
+    """SUMO options for the fleet: `dispatcher` is "traci" (ours) or a built-in one."""
+    return [
+        "--device.taxi.dispatch-algorithm", dispatcher,
+        "--device.taxi.dispatch-period", repr(float(period_s)),
+        "--device.taxi.idle-algorithm", "stop",
+        "--device.taxi.vclasses", "passenger",
+    ]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Reservation:
+    id: str
+    person: str
+    from_edge: str
+    to_edge: str
+    state: int  # 1 new, 2 retrieved, 4 assigned, 8 picked up
+
+
+@dataclass(frozen=True)
+class Taxi:
+    id: str
+    edge: str
+    pos_m: float
+    persons: tuple[str, ...]
+    odometer_m: float
+
+
+@dataclass(frozen=True)
+class PersonEvent:
+    t_s: float
+    kind: str  # "pickup" or "dropoff"
+    person: str
+    taxi: str
+    odometer_m: float  # the taxi's, at that step (nan if it is gone)
 
 
 @dataclass
@@ -80,6 +141,7 @@ class SumoKernel:
         options.update(_pairs(extra_options))  # the caller's value wins over ours
         self._cmd = [str(sumo_binary("sumo"))] + [x for kv in options.items() for x in kv]
         self._started = False
+        self._present = set()
 
     def start(self) -> SumoKernel:
         if SumoKernel._active is not None:
@@ -114,10 +176,124 @@ class SumoKernel:
         sim = libsumo.simulation
         while sim.getTime() < t_s - 1e-9:
             libsumo.simulationStep()
-            self.stats.loaded += sim.getLoadedNumber()
-            self.stats.inserted += sim.getDepartedNumber()
-            self.stats.arrived += sim.getArrivedNumber()
-            self.stats.teleports += sim.getStartingTeleportNumber()
+            self._count()
+
+    # ------------------------------------------------------------------ fleet
+    def add_taxi(self, taxi_id: str, edge: str) -> None:
+        """A taxi of TAXI_TYPE entering now at the start of `edge`."""
+        route = f"_start_{taxi_id}"
+        libsumo.route.add(route, [edge])
+        libsumo.vehicle.add(taxi_id, route, typeID=TAXI_TYPE, depart="now")
+        length = libsumo.lane.getLength(f"{edge}_0")
+        libsumo.vehicle.setStop(taxi_id, edge, pos=length, duration=1.0)
+
+    _present: set[str]  # persons SUMO has inserted (a person asked about before errs)
+
+    def add_person(self, person_id: str, from_edge: str, to_edge: str, depart_s: float) -> None:
+        """A customer appearing at `depart_s` on `from_edge`, asking for a taxi ride."""
+        libsumo.person.add(person_id, from_edge, pos=0.0, depart=depart_s)
+        libsumo.person.appendDrivingStage(person_id, to_edge, lines="taxi")
+
+    def remove_person(self, person_id: str) -> None:
+        with contextlib.suppress(libsumo.TraCIException):  # gone already
+            libsumo.person.remove(person_id)
+        self._present.discard(person_id)
+
+    def reservations(self) -> list[Reservation]:
+        """Every open reservation (not yet delivered)."""
+        return [
+            Reservation(r.id, r.persons[0] if r.persons else "", r.fromEdge, r.toEdge, r.state)
+            for r in libsumo.person.getTaxiReservations(0)
+        ]
+
+    def taxis(self, taxi_ids: Sequence[str]) -> list[Taxi]:
+        """Position, passengers and odometer of each taxi still in the simulation."""
+        v = libsumo.vehicle
+        present = set(v.getIDList())
+        return [
+            Taxi(
+                t,
+                v.getRoadID(t),
+                v.getLanePosition(t),
+                tuple(v.getPersonIDList(t)),
+                v.getDistance(t),
+            )
+            for t in taxi_ids
+            if t in present
+        ]
+
+    def taxi_state(self, taxi_id: str) -> int:
+        """SUMO's taxi state: 0 idle, 1 to a pickup, 2 occupied, 3 both."""
+        try:
+            return int(libsumo.vehicle.getParameter(taxi_id, "device.taxi.state"))
+        except (libsumo.TraCIException, ValueError):
+            return -1
+
+    def next_customer_stop(self, taxi_id: str) -> str | None:
+        """The person of the taxi's next stop if it is a pickup or dropoff, else None."""
+        stops = libsumo.vehicle.getStops(taxi_id, 1)
+        if not stops:
+            return None
+        parts = stops[0].actType.split()  # "pickup p0 (0)" or "dropOff p0 (0)"
+        if len(parts) >= 2 and parts[0] in ("pickup", "dropOff"):
+            return str(parts[1])
+        return None
+
+    def dispatch(self, taxi_id: str, reservation_ids: Sequence[str]) -> str | None:
+        """Send the taxi through the reservations in order; None, or why SUMO refused."""
+        try:
+            libsumo.vehicle.dispatchTaxi(taxi_id, list(reservation_ids))
+        except libsumo.TraCIException as exc:
+            return str(exc)
+        return None
+
+    def advance(self, t_s: float, watch: set[str], riding: dict[str, str]) -> list[PersonEvent]:
+        """`step_to(t_s)`, reporting pickups of the `watch`ed persons and dropoffs.
+
+        A pickup is seen the step a watched person is in a vehicle (it moves from
+        `watch` to `riding`, person -> taxi); a dropoff the step a riding person
+        arrives (the ride is its last stage). Each event carries the taxi's
+        odometer at that step. (Listing the reservations every step instead
+        crashed SUMO 1.28 under its greedyShared dispatcher.)
+        """
+        sim = libsumo.simulation
+        events: list[PersonEvent] = []
+        while sim.getTime() < t_s - 1e-9:
+            libsumo.simulationStep()
+            now = sim.getTime()
+            self._count()
+            for person in [p for p in watch if p in self._present]:
+                taxi = libsumo.person.getVehicle(person)
+                if taxi:
+                    watch.discard(person)
+                    riding[person] = taxi
+                    events.append(PersonEvent(now, "pickup", person, taxi, self._odo(taxi)))
+            self._present.update(sim.getDepartedPersonIDList())
+            for person in sim.getArrivedPersonIDList():
+                self._present.discard(person)
+                if person in riding:
+                    taxi = riding.pop(person)
+                    events.append(PersonEvent(now, "dropoff", person, taxi, self._odo(taxi)))
+        return events
+
+    def _odo(self, taxi_id: str) -> float:
+        try:
+            return float(libsumo.vehicle.getDistance(taxi_id))
+        except libsumo.TraCIException:
+            return float("nan")
+
+    def _count(self) -> None:
+        sim = libsumo.simulation
+        self.stats.loaded += sim.getLoadedNumber()
+        self.stats.inserted += sim.getDepartedNumber()
+        self.stats.arrived += sim.getArrivedNumber()
+        self.stats.teleports += sim.getStartingTeleportNumber()
+
+    def odometer_m(self, taxi_id: str) -> float:
+        return float(libsumo.vehicle.getDistance(taxi_id))
+
+    def now_s(self) -> float:
+        return float(libsumo.simulation.getTime())
 
     def link_states(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Mean speed (m/s) and vehicle count of every link, in `link_ids` order.

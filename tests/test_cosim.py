@@ -1,0 +1,192 @@
+"""The co-simulation with the real SUMO on the small test town: accounting, SUMO's own
+record of pickups and dropoffs, capacity, SUMO's dispatchers, refusals and live speeds."""
+
+from __future__ import annotations
+
+import csv
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.config import load_config
+from cosim.metrics import REQUEST_COLUMNS
+from cosim.simulation import EPOCH_COLUMNS, CoSimulation, dispatch_is_safe
+from tests.conftest import run_cli
+
+SUMMARY_KEYS = {
+    "requests_total", "requests_served", "requests_rejected", "requests_unfinished",
+    "service_rate", "ontime_rate", "wait_mean_s", "wait_p95_s", "delay_mean_s",
+    "customers_per_vehicle_mean", "distance_per_served_km", "vkt_km", "empty_km", "fleet_size",
+    "vehicles_used", "epochs", "dispatch_time_p50_s", "dispatch_time_p95_s", "sim_time_s",
+    "wall_time_s", "policy", "travel_times", "network", "seed",
+}  # fmt: skip
+CAPACITY = 2
+
+
+def town_config(small_town: Path, **overrides: object):
+    sets = {
+        "network.path": str(small_town), "demand.trips_per_hour": 6000, "demand.mod_share": 0.02,
+        "traffic.background_scale": 0.3, "traffic.warmup_s": 120, "fleet.size": 4,
+        "fleet.capacity": CAPACITY, "dispatch.policy": "reactive",
+        "sim.begin_s": 61320, "sim.duration_s": 900,
+    } | overrides  # fmt: skip
+    return load_config(None, [f"{k}={v}" for k, v in sets.items()])
+
+
+@pytest.fixture(scope="module")
+def reactive_run(small_town: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("reactive")
+    CoSimulation(town_config(small_town), out, progress=False).run()
+    return out
+
+
+def read_requests(run: Path) -> list[dict[str, str]]:
+    with open(run / "requests.csv", newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def sumo_rides(run: Path) -> dict[str, tuple[float, float, str]]:
+    """person -> (ride depart, ride arrival, vehicle) from SUMO's personinfo output."""
+    rides = {}
+    for person in ET.parse(run / "sumo" / "personinfo.xml").getroot().iter("personinfo"):
+        for ride in person.iter("ride"):
+            rides[person.get("id")] = (float(ride.get("depart")), float(ride.get("arrival")),
+                                       ride.get("vehicle"))  # fmt: skip
+    return rides
+
+
+def test_files_and_accounting(reactive_run: Path) -> None:
+    summary = json.loads((reactive_run / "summary.json").read_text())
+    assert summary.keys() >= SUMMARY_KEYS
+    rows = read_requests(reactive_run)
+    assert list(rows[0].keys()) == REQUEST_COLUMNS
+    assert len({r["request_id"] for r in rows}) == len(rows) == summary["requests_total"]
+    assert {r["status"] for r in rows} <= {"served", "rejected", "unfinished"}
+    assert (summary["requests_served"] + summary["requests_rejected"]
+            + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
+    assert summary["requests_served"] >= 0.6 * summary["requests_total"]
+    with open(reactive_run / "epochs.csv", newline="") as stream:
+        assert next(csv.reader(stream)) == EPOCH_COLUMNS
+    for name in ("customers_per_vehicle", "distance_per_customer", "wait_ontime_hist"):
+        assert (reactive_run / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    assert load_config(reactive_run / "config.toml").dispatch.policy == "reactive"
+
+
+def test_pickups_and_dropoffs_match_sumo(reactive_run: Path) -> None:
+    rides = sumo_rides(reactive_run)
+    served = [r for r in read_requests(reactive_run) if r["status"] == "served"]
+    assert served
+    for r in served:
+        depart, arrival, vehicle = rides[r["request_id"]]
+        # SUMO logs the ride from the step the person boards; we see it that same step.
+        assert abs(float(r["t_pickup"]) - depart) <= 1.0
+        assert abs(float(r["t_dropoff"]) - arrival) <= 1.0
+        assert r["vehicle"] == vehicle
+        wait = float(r["t_pickup"]) - float(r["t_request"])
+        assert wait == pytest.approx(float(r["wait_s"]), abs=0.02)
+
+
+def test_capacity_never_exceeded_in_sumo_output(reactive_run: Path) -> None:
+    changes: dict[str, list[tuple[float, int]]] = {}
+    for depart, arrival, vehicle in sumo_rides(reactive_run).values():
+        changes.setdefault(vehicle, []).extend([(depart, 1), (arrival, -1)])
+    shared = 0
+    for events in changes.values():
+        load = 0
+        for _, step in sorted(events, key=lambda e: (e[0], e[1])):  # drop-offs first on ties
+            load += step
+            assert load <= CAPACITY
+            shared += load > 1
+    assert changes
+
+
+def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path) -> None:
+    out = tmp_path / "greedy"
+    sets = {
+        "network.path": small_town, "demand.trips_per_hour": 6000, "demand.mod_share": 0.02,
+        "traffic.background_scale": 0.3, "traffic.warmup_s": 120, "fleet.size": 4,
+        "fleet.capacity": CAPACITY, "dispatch.policy": "sumo:greedyShared",
+        "sim.begin_s": 61320, "sim.duration_s": 900,
+    }  # fmt: skip
+    args = [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
+    result = run_cli("run", "--out", out, *args)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary.keys() >= SUMMARY_KEYS and summary["policy"] == "sumo:greedyShared"
+    assert summary["requests_served"] > 0
+    assert (summary["requests_served"] + summary["requests_rejected"]
+            + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
+    assert "served" in result.stdout  # the table
+    rides = sumo_rides(out)
+    for r in read_requests(out):
+        if r["status"] == "served":
+            assert abs(float(r["t_dropoff"]) - rides[r["request_id"]][1]) <= 1.0
+
+
+def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: Path) -> None:
+    summary = CoSimulation(town_config(small_town, **{"sim.duration_s": 150}), tmp_path,
+                           progress=False).run()  # fmt: skip
+    assert summary["requests_unfinished"] > 0
+    assert (summary["requests_served"] + summary["requests_rejected"]
+            + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
+    reasons = {r["status"] for r in read_requests(tmp_path)}
+    assert "unfinished" in reasons
+
+
+def test_dispatch_guard() -> None:
+    open_res = {"p1": object()}
+    assert dispatch_is_safe(0, "gone", open_res)  # idle at its last dropoff
+    assert dispatch_is_safe(1, None, open_res)
+    assert dispatch_is_safe(2, "p1", open_res)
+    assert not dispatch_is_safe(2, "gone", open_res)  # busy, at a stop of a finished customer
+
+
+def test_a_refused_dispatch_does_not_end_the_run(small_town: Path) -> None:
+    from cosim.graph import load_link_graph
+    from cosim.traffic.sumo import SumoKernel, taxi_options
+
+    graph = load_link_graph(small_town / "network.net.xml.gz")
+    add = small_town / "fleet.add.xml"
+    from cosim.traffic.sumo import taxi_type_xml
+
+    add.write_text(taxi_type_xml(2))
+    kernel = SumoKernel(small_town / "network.net.xml.gz", graph.link_ids, begin_s=0,
+                        extra_options=[*taxi_options("traci", period_s=30),
+                                       "--additional-files", str(add)])  # fmt: skip
+    with kernel:
+        kernel.add_taxi("t0", graph.link_ids[0])
+        kernel.step_to(5)
+        error = kernel.dispatch("t0", ["no-such-reservation"])
+        assert error
+        kernel.step_to(20)  # SUMO carries on
+        assert [t.id for t in kernel.taxis(["t0"])] == ["t0"]
+
+
+def test_dynamic_plans_see_a_slowed_link_and_static_ones_do_not(
+    small_town: Path, tmp_path: Path
+) -> None:
+    from cosim.graph import load_link_graph
+
+    graph = load_link_graph(small_town / "network.net.xml.gz")
+    busiest = int(np.argmax(graph.length_m))
+    edge = graph.link_ids[busiest]
+    lanes = " ".join(f"{edge}_{k}" for k in range(int(graph.lanes[busiest])))
+    vss = tmp_path / "slow.add.xml"
+    vss.write_text(
+        f'<additional><variableSpeedSign id="slow" lanes="{lanes}">'
+        '<step time="61500" speed="1.5"/></variableSpeedSign></additional>'
+    )
+    speeds = {}
+    for mode in ("dynamic", "static"):
+        sim = CoSimulation(
+            town_config(small_town, **{"dispatch.travel_times": mode, "sim.duration_s": 300}),
+            tmp_path / mode, progress=False, sumo_options=["--additional-files", str(vss)],
+        )  # fmt: skip
+        sim.run()
+        speeds[mode] = float(sim.plan_oracle.speeds_mps[busiest])
+    limit = float(graph.speed_limit_mps[busiest])
+    assert speeds["dynamic"] < 0.5 * limit
+    assert speeds["static"] == pytest.approx(limit)
