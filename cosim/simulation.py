@@ -269,6 +269,7 @@ class CoSimulation:
                             "n_assigned",
                             "n_rebalanced",
                             "n_rejected",
+                            "n_reroute_failed",
                             "total_s",
                         )
                     },

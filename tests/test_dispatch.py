@@ -189,6 +189,7 @@ def test_epoch_invariants(oracle, trip_ends, seed: int) -> None:
                 r = pool[stop.request_id]
                 assert stop.t_s <= pickup_t[r.id] + r.max_ride_s + 1e-6
     assert result.record.n_assigned + result.record.n_rebalanced > 0
+    assert result.record.n_reroute_failed == 0
 
 
 def test_zero_weight_is_exactly_reactive(oracle, trip_ends) -> None:

@@ -53,18 +53,24 @@ class LegTimes:
         todo = [
             link for link, limit in best.items()
             if link not in self._row or self._limit_s[self._row[link]] < limit
-            or (needed is None and self._partial[self._row[link]])
+            or self._partial[self._row[link]]
         ]  # fmt: skip
         if not todo:
             return
-        # A partial row asked for again is searched in full: it may have stopped before
-        # the sources of the new request.
-        again = [t for t in todo if t in self._row and self._partial[self._row[t]]]
-        if needed is None or again:
-            need = None
-        else:
-            need = [np.unique(np.concatenate(sources[t])) for t in todo]
-        rows = self.oracle.to_links_within(todo, [best[t] for t in todo], need)
+        # Only a link seen for the first time may get a partial row: a row asked for again
+        # (a longer limit, other sources) is searched in full, so that no row ever serves
+        # fewer sources than it did.
+        partial = [t for t in todo if needed is not None and t not in self._row]
+        full = [t for t in todo if needed is None or t in self._row]
+        todo = partial + full
+        blocks = []
+        if partial:
+            need = [np.unique(np.concatenate(sources[t])) for t in partial]
+            blocks.append(self.oracle.to_links_within(partial, [best[t] for t in partial], need))
+        if full:
+            blocks.append(self.oracle.to_links_within(full, [best[t] for t in full]))
+        rows = np.vstack(blocks)
+        is_partial = [True] * len(partial) + [False] * len(full)
         self.searches += len(todo)
         start = len(self._row)
         fresh = [link for link in todo if link not in self._row]
@@ -83,7 +89,7 @@ class LegTimes:
             row = self._row[link]
             self._table[row] = rows[i]
             self._limit_s[row] = best[link]
-            self._partial[row] = need is not None
+            self._partial[row] = is_partial[i]
 
     def has(self, link: int) -> bool:
         return link in self._row

@@ -57,6 +57,7 @@ class EpochRecord:
     n_assigned: int
     n_rebalanced: int
     n_rejected: int
+    n_reroute_failed: int  # chosen trips the DP could not route again (expected: 0)
     searches_s: float
     rv_s: float
     rr_s: float
@@ -156,12 +157,19 @@ class Dispatcher:
         t = time.perf_counter()
         plans: dict[str, Plan] = {}
         busy: set[int] = set()
+        left_out = list(result.unassigned)
+        reroute_failed = 0
         for i in result.chosen:
             tr = trips[i]
             vehicle = vehicles[tr.vehicle]
             if not tr.requests and vehicle.id not in previously:
                 continue  # nothing new, nothing given up: the current plan stands (no re-dispatch)
             stops = trip_stops(tr, snapshot, legs)
+            if stops is None:  # cannot happen with unchanged legs; if it does, no harm done
+                left_out += tr.requests
+                busy.add(tr.vehicle)
+                reroute_failed += 1
+                continue
             plans[vehicle.id] = Plan(vehicle.id, stops, tr.cost_s,
                                      tuple(pool[r].id for r in tr.requests),
                                      late=tr.late_onboard)  # fmt: skip
@@ -173,11 +181,11 @@ class Dispatcher:
         idle = [
             i for i, v in enumerate(vehicles) if i not in busy and not v.onboard and not v.committed
         ]
-        rb = rebalance(snapshot, legs, result.unassigned, idle, reject_after_s=cfg.reject_after_s)
+        rb = rebalance(snapshot, legs, left_out, idle, reject_after_s=cfg.reject_after_s)
         for vi, plan in rb.plans.items():
             plans[vehicles[vi].id] = plan
         rebalanced = {pool[r].id for r in rb.latest_pickup_s}
-        unassigned = tuple(pool[r].id for r in result.unassigned
+        unassigned = tuple(pool[r].id for r in left_out
                            if r not in rb.rejected and pool[r].id not in rebalanced)  # fmt: skip
         rebalance_s = time.perf_counter() - t
 
@@ -185,8 +193,9 @@ class Dispatcher:
             t_s=now, n_pool=len(pool), n_candidates=sum(len(v) for v in reach), n_rv_edges=n_rv,
             n_rr_edges=len(pairs), n_trips=len(trips), n_searches=legs.searches,
             objective=result.objective, ilp_gap=result.gap, components=result.components,
-            n_assigned=len(pool) - len(result.unassigned), n_rebalanced=len(rb.plans),
-            n_rejected=len(rb.rejected), searches_s=searches_s, rv_s=rv_s, rr_s=rr_s,
+            n_assigned=len(pool) - len(left_out), n_rebalanced=len(rb.plans),
+            n_rejected=len(rb.rejected), n_reroute_failed=reroute_failed,
+            searches_s=searches_s, rv_s=rv_s, rr_s=rr_s,
             trips_s=trips_s, ilp_s=ilp_s, rebalance_s=rebalance_s,
             total_s=time.perf_counter() - t_total,
         )  # fmt: skip

@@ -51,15 +51,14 @@ def route_trip(
     return route.cost_s, route_stops(problem, route)
 
 
-def trip_stops(trip: Trip, snapshot: Snapshot, legs: LegTimes) -> tuple[Stop, ...]:
-    """The stops of a trip, routed again (only the chosen trips need them)."""
+def trip_stops(trip: Trip, snapshot: Snapshot, legs: LegTimes) -> tuple[Stop, ...] | None:
+    """The stops of a trip, routed again (only the chosen trips need them); None should the
+    legs no longer allow it (they are the same legs, so it should not happen)."""
     vehicle = snapshot.vehicles[trip.vehicle]
     if trip.late_onboard:
         vehicle = _relaxed(vehicle)
     planned = route_trip(vehicle, [snapshot.pool[r] for r in trip.requests], legs, snapshot.t_s)
-    if planned is None:  # the same legs and limits made it feasible a moment ago
-        raise RuntimeError(f"vehicle {vehicle.id}: trip {trip.requests} is no longer feasible")
-    return planned[1]
+    return None if planned is None else planned[1]
 
 
 def _problem(vehicle: Vehicle, requests: list[Request], legs: LegTimes, t_now_s: float) -> Problem:
