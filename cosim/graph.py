@@ -127,14 +127,24 @@ class LinkGraph:
         """(n_links, 2) point half-way along each link's shape, in network metres."""
         return np.array([_point_along(shape, 0.5) for shape in self.shapes])
 
-    def link_time_s(self, speeds_mps: FloatArray | None = None) -> FloatArray:
-        """Traversal time of every link at `speeds_mps` (default: speed limits)."""
+    def link_time_s(
+        self, speeds_mps: FloatArray | None = None, *, meso: bool = False
+    ) -> FloatArray:
+        """Traversal time of every link at `speeds_mps` (default: speed limits).
+
+        Plain l / v, or with `meso` the time SUMO's mesoscopic model takes
+        (`meso_link_time_s`).
+        """
         speeds = self._checked_speeds(speeds_mps)
+        if meso:
+            return meso_link_time_s(self.length_m, speeds)
         return self.length_m / speeds
 
-    def travel_time_weights(self, speeds_mps: FloatArray | None = None) -> FloatArray:
-        """Arc weights t_j = l_j / v_j of the head link, aligned with `indices`."""
-        return self.link_time_s(speeds_mps)[self.indices]
+    def travel_time_weights(
+        self, speeds_mps: FloatArray | None = None, *, meso: bool = False
+    ) -> FloatArray:
+        """Arc weights t_j (the head link's traversal time), aligned with `indices`."""
+        return self.link_time_s(speeds_mps, meso=meso)[self.indices]
 
     def capacity_weights(self, speeds_mps: FloatArray | None = None) -> FloatArray:
         """Arc weights of paper eq. 5, aligned with `indices` (seconds per lane)."""
@@ -157,6 +167,26 @@ class LinkGraph:
         if not np.all(np.isfinite(speeds) & (speeds > 0)):
             raise ValueError("link speeds must be finite and positive")
         return speeds
+
+
+MESO_SEGMENT_M = 98.0  # SUMO's --meso-edgelength default
+MESO_STEP_S = 1.0  # the simulation step: a vehicle leaves a segment at a whole step
+
+
+def meso_link_time_s(
+    length_m: FloatArray, speeds_mps: FloatArray, *, segment_m: float = MESO_SEGMENT_M,
+    step_s: float = MESO_STEP_S,
+) -> FloatArray:  # fmt: skip
+    """Link traversal time in SUMO meso: ceil(l / segment_m) segments, each taking its
+    l / v rounded up to a whole step.
+
+    On empty roads, single vehicles took a median 1.12 times sum(l / v) over 60
+    random routes on the Ann Arbor-style network, and 1.016 times this model
+    (10-90%: 0.99-1.07).
+    """
+    segments = np.maximum(1.0, np.ceil(length_m / segment_m))
+    per_segment = np.ceil(length_m / segments / speeds_mps / step_s - 1e-9) * step_s
+    return segments * per_segment
 
 
 def load_link_graph(path: str | os.PathLike[str]) -> LinkGraph:

@@ -36,6 +36,8 @@ class TravelTimeOracle:
     weighting : "travel_time" (seconds, for dispatch) or "capacity" (paper
         eq. 5, seconds per lane, for the partition).
     speeds_mps : per-link speeds; default the speed limits.
+    meso : link times as SUMO's mesoscopic model realizes them (segments of whole
+        steps) instead of l / v; travel-time weighting only.
     """
 
     def __init__(
@@ -44,11 +46,13 @@ class TravelTimeOracle:
         *,
         weighting: Weighting = "travel_time",
         speeds_mps: ArrayLike | None = None,
+        meso: bool = False,
     ) -> None:
         if weighting not in ("travel_time", "capacity"):
             raise ValueError(f"unknown weighting {weighting!r}")
         self.graph = graph
         self.weighting: Weighting = weighting
+        self.meso = meso  # travel times as SUMO meso realizes them (`meso_link_time_s`)
         n = graph.n_links
         heads = graph.indices
         # Stable sort by head keeps each transposed row sorted by tail.
@@ -69,7 +73,7 @@ class TravelTimeOracle:
         """Use `speeds_mps` (one per link, m/s; None = speed limits) from now on."""
         speeds = None if speeds_mps is None else np.asarray(speeds_mps, dtype=np.float64)
         if self.weighting == "travel_time":
-            weights = self.graph.travel_time_weights(speeds)
+            weights = self.graph.travel_time_weights(speeds, meso=self.meso)
         else:
             weights = self.graph.capacity_weights(speeds)
         self._forward.data[:] = weights

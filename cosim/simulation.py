@@ -127,9 +127,12 @@ class CoSimulation:
         for r in self.records.values():
             if r.origin == r.destination:  # no ride to give: never sent to SUMO
                 r.state, r.reason, r.direct_s = "rejected", SAME_LINK, 0.0
-        routes, _ = routed_background(demand.trips, graph, demand.net_path)
-        self.truth = TravelTimeOracle(graph)
-        self.plan_oracle = self.truth if disp.travel_times == "dynamic" else TravelTimeOracle(graph)
+        routes, _ = routed_background(demand.trips, graph, demand.net_path, progress=self.progress)
+        # Both plan on link times as SUMO meso realizes them (segments of whole steps).
+        self.truth = TravelTimeOracle(graph, meso=True)
+        self.plan_oracle = (
+            self.truth if disp.travel_times == "dynamic" else TravelTimeOracle(graph, meso=True)
+        )
         builtin = disp.policy.startswith("sumo:")
         policy = None if builtin else self._policy(demand)
         link_index = {lid: i for i, lid in enumerate(graph.link_ids)}
@@ -314,7 +317,7 @@ class CoSimulation:
         cfg = self.config
         if cfg.dispatch.policy == "reactive":
             return make_policy("reactive", self.plan_oracle, cfg.dispatch)
-        regions = link_regions(cfg, demand.net_path, demand.graph)
+        regions = link_regions(cfg, demand.net_path, demand.graph, progress=self.progress)
         n_regions = int(regions.max()) + 1
         q = training_q(demand.graph, demand.clusters, cfg.demand, regions, n_regions=n_regions)
         return make_policy("dpgmm", self.plan_oracle, cfg.dispatch, link_region=regions, q=q.at)
@@ -361,7 +364,7 @@ class CoSimulation:
         )
 
     def _snapshot(self, taxis: list[Any], link_index: dict[str, int], t_s: float) -> Snapshot:
-        link_time = self.plan_oracle.graph.link_time_s(self.plan_oracle.speeds_mps)
+        link_time = self.plan_oracle.graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
         vehicles = []
         for tx in taxis:
             link = link_index.get(tx.edge)

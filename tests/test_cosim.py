@@ -190,3 +190,22 @@ def test_dynamic_plans_see_a_slowed_link_and_static_ones_do_not(
     limit = float(graph.speed_limit_mps[busiest])
     assert speeds["dynamic"] < 0.5 * limit
     assert speeds["static"] == pytest.approx(limit)
+
+
+def test_report_compares_runs_and_rejects_unfinished_folders(
+    reactive_run: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "report"
+    result = run_cli("report", reactive_run, reactive_run, "--out", out)
+    assert result.returncode == 0, result.stderr
+    assert "service rate" in result.stdout and "reactive/dynamic" in result.stdout
+    assert (out / "comparison.png").read_bytes()[:4] == b"\x89PNG"
+    bad = run_cli("report", tmp_path / "nowhere")
+    assert bad.returncode == 2
+    assert len(bad.stderr.strip().splitlines()) == 1 and "summary.json" in bad.stderr
+
+
+def test_run_rejects_an_unknown_policy_in_one_line(tmp_path: Path) -> None:
+    result = run_cli("run", "--set", "dispatch.policy=nearest", "--out", tmp_path)
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1 and "dispatch.policy" in result.stderr

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from cosim.demand.synthetic import generate_trips
 from cosim.traffic.background import count_vehicles, routed_background
 from cosim.traffic.run import run_background
 from cosim.traffic.speeds import MIN_SPEED_MPS, SpeedSampler
+from cosim.traffic.sumo import SumoKernel
 from tests.conftest import ANN_ARBOR_STYLE
 
 NET = ANN_ARBOR_STYLE / "network.net.xml.gz"
@@ -82,3 +85,52 @@ def test_sampler_smooths_and_reads_empty_links_at_their_current_limit() -> None:
     np.testing.assert_allclose(out, [7.0, 0.5 * (MIN_SPEED_MPS + 20.0), 30.0, 18.0])
     assert sampler.history[-1].vehicles == 5
     assert sampler.history[-1].speed_ratio == pytest.approx((3 * 0.4 + 2 * MIN_SPEED_MPS / 20) / 5)
+
+
+def test_meso_link_times_match_what_sumo_meso_realizes(style_graph, tmp_path: Path) -> None:
+    """Single vehicles on empty roads: SUMO meso's trip times against the link graph's
+    meso model (segments of whole steps), and against plain l / v."""
+    import random
+    import xml.etree.ElementTree as ET
+
+    import sumolib
+
+    from cosim.graph import meso_link_time_s
+
+    net_path = ANN_ARBOR_STYLE / "network.net.xml.gz"
+    net = sumolib.net.readNet(str(net_path))
+    edges = [e for e in net.getEdges() if e.allows("passenger") and not e.isSpecial()]
+    rng = random.Random(3)
+    lines = ['<routes><vType id="exact" speedFactor="1" speedDev="0"/>']
+    routes = {}
+    while len(routes) < 20:
+        path, _ = net.getShortestPath(rng.choice(edges), rng.choice(edges), vClass="passenger")
+        if path and len(path) > 5:
+            vid = f"v{len(routes)}"
+            routes[vid] = [e.getID() for e in path]
+            edges_text = " ".join(routes[vid])
+            lines.append(
+                f'<vehicle id="{vid}" type="exact" depart="{2 * len(routes)}" departSpeed="max">'
+                f'<route edges="{edges_text}"/></vehicle>'
+            )
+    lines.append("</routes>")
+    route_file = tmp_path / "probe.rou.xml"
+    route_file.write_text("\n".join(lines))
+    info = tmp_path / "tripinfo.xml"
+    kernel = SumoKernel(
+        net_path, style_graph.link_ids, route_files=[route_file], begin_s=0,
+        extra_options=["--tripinfo-output", str(info)],
+    )  # fmt: skip
+    with kernel:
+        kernel.step_to(2000)
+    realized = {t.get("id"): float(t.get("duration")) for t in ET.parse(info).getroot()}
+    assert len(realized) == len(routes)
+    index = style_graph.index
+    meso_ratio, plain_ratio = [], []
+    for vid, route in routes.items():
+        links = np.array([index[e] for e in route])
+        length, speed = style_graph.length_m[links], style_graph.speed_limit_mps[links]
+        meso_ratio.append(realized[vid] / meso_link_time_s(length, speed).sum())
+        plain_ratio.append(realized[vid] / (length / speed).sum())
+    assert 0.98 <= np.median(meso_ratio) <= 1.05
+    assert np.median(plain_ratio) > 1.08  # what the plain model would miss

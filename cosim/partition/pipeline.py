@@ -226,7 +226,9 @@ def _regions(
     return np.searchsorted(used, link_region), used  # regions without links are dropped
 
 
-def link_regions(config: Config, net_path: Path, graph: LinkGraph) -> NDArray[np.int64]:
+def link_regions(
+    config: Config, net_path: Path, graph: LinkGraph, *, progress: bool = False
+) -> NDArray[np.int64]:
     """The DPGMM regions of every link, as `cosim partition` makes them (cached)."""
     from cosim.traffic.background import cache_dir
 
@@ -237,12 +239,20 @@ def link_regions(config: Config, net_path: Path, graph: LinkGraph) -> NDArray[np
     path = cache / f"{key}.regions.npy"
     if path.exists():
         return np.load(path)
-    embedding = _embedding(_distances(graph, net_path, net_key, cache), net_key, cache, part)
+    bar = tqdm(total=3, desc="regions: shortest paths", unit="stage", disable=not progress)
+    distances = _distances(graph, net_path, net_key, cache)
+    bar.update()
+    bar.set_description("regions: MDS")
+    embedding = _embedding(distances, net_key, cache, part)
+    bar.update()
+    bar.set_description("regions: DPGMM")
     point_links, _ = _trip_ends(config, graph)
     model = DPGMM(
         alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
     ).fit(embedding[point_links])
     regions, _ = _regions(model, embedding, part.min_region_points)
+    bar.update()
+    bar.close()
     return _cached(path, lambda: regions.astype(np.int64))
 
 

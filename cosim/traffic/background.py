@@ -50,10 +50,13 @@ def trips_xml(trips: Trips, graph: LinkGraph, *, prefix: str = "bg") -> str:
     return "\n".join(lines)
 
 
-def routed_background(trips: Trips, graph: LinkGraph, net_path: Path) -> tuple[Path, bool]:
+def routed_background(
+    trips: Trips, graph: LinkGraph, net_path: Path, *, progress: bool = False
+) -> tuple[Path, bool]:
     """The cached route file for the background `trips` (MoD trips excluded).
 
-    Returns (path, True if it came from the cache).
+    Returns (path, True if it came from the cache). With `progress`, routing
+    (the first time only) shows as a bar on stderr.
     """
     background = trips.subset(~trips.is_mod)
     text = trips_xml(background, graph)
@@ -78,7 +81,11 @@ def routed_background(trips: Trips, graph: LinkGraph, net_path: Path) -> tuple[P
             str(sumo_binary("duarouter")), "-n", str(net_path), "--route-files", str(trips_file),
             "-o", str(out), *ROUTER_OPTIONS, "--routing-threads", str(os.cpu_count() or 1),
         ]  # fmt: skip
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        from tqdm import tqdm
+
+        with tqdm(total=1, desc="routing background traffic (once)", disable=not progress) as bar:
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            bar.update()
         if proc.returncode != 0:
             raise NetworkError(f"{net_path}: duarouter failed: {first_error(proc.stderr)}")
         with atomic_path(path) as tmp_path:

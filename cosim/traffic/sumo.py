@@ -42,6 +42,7 @@ MESO_OPTIONS = [
 
 
 TAXI_TYPE = "cosim_taxi"
+END_GAP_M = 0.1  # customers wait and alight this far before a link's downstream end
 
 
 def taxi_type_xml(capacity: int) -> str:
@@ -190,9 +191,17 @@ class SumoKernel:
     _present: set[str]  # persons SUMO has inserted (a person asked about before errs)
 
     def add_person(self, person_id: str, from_edge: str, to_edge: str, depart_s: float) -> None:
-        """A customer appearing at `depart_s` on `from_edge`, asking for a taxi ride."""
-        libsumo.person.add(person_id, from_edge, pos=0.0, depart=depart_s)
-        libsumo.person.appendDrivingStage(person_id, to_edge, lines="taxi")
+        """A customer appearing at `depart_s` on `from_edge`, asking for a taxi ride.
+
+        Pickup and dropoff are at the downstream ends of the two links, where the
+        link graph measures its travel times from and to.
+        """
+        start = max(libsumo.lane.getLength(f"{from_edge}_0") - END_GAP_M, 0.0)
+        stop = max(libsumo.lane.getLength(f"{to_edge}_0") - END_GAP_M, 0.0)
+        libsumo.person.add(person_id, from_edge, pos=start, depart=depart_s)
+        ride = libsumo.TraCIStage(type=libsumo.constants.STAGE_DRIVING, line="taxi",
+                                  edges=[to_edge], arrivalPos=stop)  # fmt: skip
+        libsumo.person.appendStage(person_id, ride)
 
     def remove_person(self, person_id: str) -> None:
         with contextlib.suppress(libsumo.TraCIException):  # gone already
