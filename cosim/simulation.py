@@ -335,11 +335,19 @@ class CoSimulation:
         origins = [r.origin for r in new]
         truth = self.truth.from_links(origins)
         plan = truth if self.plan_oracle is self.truth else self.plan_oracle.from_links(origins)
+        graph = self.truth.graph
+        truth_link = graph.link_time_s(self.truth.speeds_mps, meso=True)
+        plan_link = graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
         for i, r in enumerate(new):
             r.state = "waiting"
-            r.direct_s = float(truth[i, r.destination])
+            # The customer waits at the start of the origin link; the graph measures from
+            # its end. The ride covers the origin link too, so the direct time does; the
+            # planner, picking up at the link's end, gets the link's time to do so.
+            r.direct_s = float(truth_link[r.origin] + truth[i, r.destination])
             r.plan_direct_s = float(plan[i, r.destination])
-            r.latest_pickup_s = r.t_request_s + self.config.dispatch.max_wait_s
+            r.latest_pickup_s = (
+                r.t_request_s + self.config.dispatch.max_wait_s + float(plan_link[r.origin])
+            )
             self._emit("request", t=t_s, request=r.id, t_request=r.t_request_s)
         return len(new)
 

@@ -42,7 +42,6 @@ MESO_OPTIONS = [
 
 
 TAXI_TYPE = "cosim_taxi"
-END_GAP_M = 0.1  # customers wait and alight this far before a link's downstream end
 
 
 def taxi_type_xml(capacity: int) -> str:
@@ -191,17 +190,14 @@ class SumoKernel:
     _present: set[str]  # persons SUMO has inserted (a person asked about before errs)
 
     def add_person(self, person_id: str, from_edge: str, to_edge: str, depart_s: float) -> None:
-        """A customer appearing at `depart_s` on `from_edge`, asking for a taxi ride.
+        """A customer appearing at `depart_s` at the start of `from_edge`, asking for a
+        taxi ride to the end of `to_edge`.
 
-        Pickup and dropoff are at the downstream ends of the two links, where the
-        link graph measures its travel times from and to.
+        (Customers waiting at the end of their edge, or a ride built as a
+        TraCIStage, made SUMO 1.28 crash or fail mid-run at full scale.)
         """
-        start = max(libsumo.lane.getLength(f"{from_edge}_0") - END_GAP_M, 0.0)
-        stop = max(libsumo.lane.getLength(f"{to_edge}_0") - END_GAP_M, 0.0)
-        libsumo.person.add(person_id, from_edge, pos=start, depart=depart_s)
-        ride = libsumo.TraCIStage(type=libsumo.constants.STAGE_DRIVING, line="taxi",
-                                  edges=[to_edge], arrivalPos=stop)  # fmt: skip
-        libsumo.person.appendStage(person_id, ride)
+        libsumo.person.add(person_id, from_edge, pos=0.0, depart=depart_s)
+        libsumo.person.appendDrivingStage(person_id, to_edge, lines="taxi")
 
     def remove_person(self, person_id: str) -> None:
         with contextlib.suppress(libsumo.TraCIException):  # gone already
