@@ -193,8 +193,9 @@ class SumoKernel:
         """A customer appearing at `depart_s` at the start of `from_edge`, asking for a
         taxi ride to the end of `to_edge`.
 
-        (Customers waiting at the end of their edge, or a ride built as a
-        TraCIStage, made SUMO 1.28 crash or fail mid-run at full scale.)
+        (With customers waiting at the end of their edge instead, SUMO 1.28 failed
+        mid-run at full scale, whether the ride was appended as a driving stage or
+        as a TraCIStage with its own arrivalPos.)
         """
         libsumo.person.add(person_id, from_edge, pos=0.0, depart=depart_s)
         libsumo.person.appendDrivingStage(person_id, to_edge, lines="taxi")
