@@ -183,6 +183,7 @@ _NON_NEGATIVE = {
 }  # fmt: skip
 _FRACTIONS = {("demand", "mod_share"), ("demand", "diffuse_share"), ("demand", "reverse_share")}
 _POSITIVE_FRACTIONS = {("traffic", "speed_smoothing")}  # in (0, 1]
+MAX_CAPACITY = 5
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
@@ -280,6 +281,10 @@ def _check_range(section: str, key: str, value: Any, origin: str) -> None:
         raise ConfigError(f"{where} must be between 0 and 1, not {value!r}")
     if (section, key) in _POSITIVE_FRACTIONS and not 0 < value <= 1:
         raise ConfigError(f"{where} must be above 0 and at most 1, not {value!r}")
+    if (section, key) == ("fleet", "capacity") and value > MAX_CAPACITY:
+        # The routing DP's states are bit masks over at most 16 stops: a full vehicle's
+        # dropoffs plus a pickup and a dropoff for each seat must fit.
+        raise ConfigError(f"{where} must be at most {MAX_CAPACITY}, not {value!r}")
 
 
 def _check_consistency(config: Config, origin: str) -> None:

@@ -126,6 +126,7 @@ def summarize(
         "service_rate": round(counts["served"] / n, 4) if n else None,
         # Of the requests whose fate is known (served or rejected): served within both limits.
         "ontime_rate": round(len(ontime) / decided, 4) if decided else None,
+        "ontime_share_of_requests": round(len(ontime) / n, 4) if n else None,
         "wait_mean_s": stat(wait, np.mean),
         "wait_p95_s": stat(wait, lambda v: np.percentile(v, 95)),
         "delay_mean_s": stat(delay, np.mean),

@@ -11,8 +11,8 @@ every `dispatch.epoch_s` the loop runs these phases, in this order:
 3. **read**: the fleet (link, position, passengers), the open reservations
    (new requests join the pool) and the link speeds (smoothed);
 4. **oracle**: `travel_times = "dynamic"` plans on SUMO's current smoothed
-   speeds; `"static"` (the paper's assumption) on the speed limits, never
-   updated;
+   speeds; `"static"` (the paper's assumption) on the smoothed speeds at the
+   end of the warm-up, never updated;
 5. **snapshot**: vehicles with their passengers and committed requests, and
    the pool;
 6. **policy**: plans, rejections and the epoch record;
@@ -179,7 +179,7 @@ class CoSimulation:
         epochs_rows: list[list[Any]] = []
         dispatch_times: list[float] = []
         occupancy: list[float] = []
-        n_epochs = round(sim.duration_s / disp.epoch_s)
+        n_epochs = math.ceil(sim.duration_s / disp.epoch_s - 1e-9)
         with (
             open(self.out / "events.jsonl", "w", buffering=1) as events,
             kernel,
@@ -196,6 +196,8 @@ class CoSimulation:
                 t = min(t + cfg.traffic.speed_sample_s, begin)
                 kernel.step_to(t)
                 sampler.update(t, *kernel.link_states())
+            if self.plan_oracle is not self.truth:  # static: the warm-up's speeds, held fixed
+                self.plan_oracle.set_speeds(sampler.speeds_mps)
             for taxi, link in zip(taxi_ids, rng.choice(origins, size=len(taxi_ids)), strict=True):
                 kernel.add_taxi(taxi, graph.link_ids[int(link)])
             self._emit("fleet", t=begin, taxis=len(taxi_ids))
@@ -205,7 +207,7 @@ class CoSimulation:
             )
             next_person = 0
             for k in range(1, n_epochs + 1):
-                t_end = begin + k * disp.epoch_s
+                t_end = min(begin + k * disp.epoch_s, end)
                 # 1. persons
                 while next_person < len(pending) and pending[next_person].t_request_s < t_end:
                     r = pending[next_person]
@@ -217,7 +219,7 @@ class CoSimulation:
                 # 2. advance
                 for ev in kernel.advance(t_end, self.watch, self.riding):
                     self._person_event(ev.kind, ev.person, ev.taxi, ev.t_s, ev.odometer_m)
-                bar.update(disp.epoch_s)
+                bar.update(t_end - bar.n - begin)
                 if k == n_epochs:
                     break
                 # 3. read
@@ -229,6 +231,7 @@ class CoSimulation:
                 # SUMO's own dispatchers: no reservations are read (see SumoKernel.advance).
                 open_res = {} if policy is None else {r.person: r for r in kernel.reservations()}
                 n_new = self._join_pool(open_res, t_end, all_due=policy is None)
+                self._release_orphans({tx.id for tx in taxis}, t_end)
                 self._index_committed()
                 operating = [tx for tx in taxis if tx.persons or self._committed(tx.id)]
                 planned = sum(len(tx.persons) + len(self._committed(tx.id)) for tx in operating)
@@ -296,7 +299,7 @@ class CoSimulation:
             dispatch_times_s=dispatch_times,
             customers_per_vehicle=occupancy,
             fleet_size=cfg.fleet.size,
-            epochs=n_epochs,
+            epochs=len(epochs_rows),
             sim_time_s=sim.duration_s,
             wall_time_s=time.perf_counter() - started,
             policy=disp.policy,
@@ -328,7 +331,9 @@ class CoSimulation:
         new = [
             r
             for r in self.records.values()
-            if r.state == "future" and (r.id in open_res or (all_due and r.t_request_s <= t_s))
+            if (r.state == "future" and (r.id in open_res or (all_due and r.t_request_s <= t_s)))
+            # picked up within the epoch of its request (SUMO's own dispatchers can be that quick)
+            or (r.state in ("onboard", "served") and math.isnan(r.direct_s))
         ]
         if not new:
             return 0
@@ -338,8 +343,11 @@ class CoSimulation:
         graph = self.truth.graph
         truth_link = graph.link_time_s(self.truth.speeds_mps, meso=True)
         plan_link = graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
+        joined = 0
         for i, r in enumerate(new):
-            r.state = "waiting"
+            if r.state == "future":
+                r.state = "waiting"
+                joined += 1
             # The customer waits at the start of the origin link; the graph measures from
             # its end. The ride covers the origin link too, so the direct time does; the
             # planner, picking up at the link's end, gets the link's time to do so.
@@ -349,10 +357,17 @@ class CoSimulation:
                 r.t_request_s + self.config.dispatch.max_wait_s + float(plan_link[r.origin])
             )
             self._emit("request", t=t_s, request=r.id, t_request=r.t_request_s)
-        return len(new)
+        return joined
 
     def _committed(self, taxi: str) -> list[Record]:
         return self._by_vehicle.get(taxi, [])
+
+    def _release_orphans(self, present: set[str], t_s: float) -> None:
+        """Committed requests whose taxi has left SUMO go back to the pool."""
+        for r in self.records.values():
+            if r.state == "committed" and r.vehicle not in present:
+                self._emit("vehicle_lost", t=t_s, request=r.id, vehicle=r.vehicle)
+                r.state, r.vehicle = "waiting", ""
 
     def _index_committed(self) -> None:
         self._by_vehicle = {}
@@ -405,8 +420,6 @@ class CoSimulation:
             kernel.remove_person(rid)
             self.watch.discard(rid)
             self._emit("reject", t=t_s, request=rid, reason=reason)
-        for rid, limit in result.latest_pickup_s.items():
-            self.records[rid].latest_pickup_s = limit
         for vid, plan in result.plans.items():
             if not plan.pickups:
                 continue  # nothing new for this taxi: SUMO keeps its plan
@@ -435,6 +448,8 @@ class CoSimulation:
             for rid in plan.pickups:
                 r = self.records[rid]
                 r.state, r.vehicle = "committed", vid
+                if rid in result.latest_pickup_s:  # a late vehicle is on its way
+                    r.latest_pickup_s = result.latest_pickup_s[rid]
             self._emit("dispatch", t=t_s, vehicle=vid, stops=stops, rebalanced=plan.rebalanced)
 
     def _time_out(self, kernel: SumoKernel, t_s: float) -> None:

@@ -189,7 +189,7 @@ def test_dynamic_plans_see_a_slowed_link_and_static_ones_do_not(
         speeds[mode] = float(sim.plan_oracle.speeds_mps[busiest])
     limit = float(graph.speed_limit_mps[busiest])
     assert speeds["dynamic"] < 0.5 * limit
-    assert speeds["static"] == pytest.approx(limit)
+    assert speeds["static"] > 0.8 * limit  # held at the warm-up's speeds, from before the sign
 
 
 def test_report_compares_runs_and_rejects_unfinished_folders(

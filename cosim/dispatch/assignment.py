@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 
 from cosim.dispatch.trips import Trip
-from cosim.errors import SolverError
 
 
 @dataclass(frozen=True)
@@ -217,10 +216,10 @@ def _solve_ilp(
     h.run()
     status = h.getModelStatus()
     values = np.asarray(h.getSolution().col_value)
-    if values.size != n_col or status not in (highspy.HighsModelStatus.kOptimal,
-                                               highspy.HighsModelStatus.kTimeLimit):  # fmt: skip
-        if status == highspy.HighsModelStatus.kTimeLimit or values.size != n_col:
-            return start_pick, float("inf")  # no incumbent better than the greedy start
-        raise SolverError(f"HiGHS: {h.modelStatusToString(status)}")
+    feasible = h.getInfo().primal_solution_status == 2  # kSolutionStatusFeasible
+    if values.size != n_col or not (status == highspy.HighsModelStatus.kOptimal or feasible):
+        # No usable incumbent (a time limit hit early, or a solver failure): the greedy
+        # start is a valid assignment, so the epoch goes on with it.
+        return start_pick, float("inf")
     pick = [trip_ids[k] for k in range(n_t) if values[k] > 0.5]
     return pick, float(h.getInfo().mip_gap)

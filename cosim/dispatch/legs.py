@@ -68,6 +68,10 @@ class LegTimes:
             need = [np.unique(np.concatenate(sources[t])) for t in partial]
             blocks.append(self.oracle.to_links_within(partial, [best[t] for t in partial], need))
         if full:
+            # Never shrink a row's reach when it is searched again.
+            for t in full:
+                if t in self._row:
+                    best[t] = max(best[t], float(self._limit_s[self._row[t]]))
             blocks.append(self.oracle.to_links_within(full, [best[t] for t in full]))
         rows = np.vstack(blocks)
         is_partial = [True] * len(partial) + [False] * len(full)

@@ -142,7 +142,8 @@ class Dispatcher:
             costs = costs + kl_costs(
                 trips, vehicle_links=np.array([v.link for v in vehicles], dtype=np.int64),
                 capacities=np.array([v.capacity for v in vehicles], dtype=np.int64),
-                onboard=np.array([len(v.onboard) for v in vehicles], dtype=np.int64),
+                onboard=np.array([len(v.onboard) + len(v.committed) for v in vehicles],
+                                 dtype=np.int64),
                 link_region=self.link_region, q=q, w_r=self.w_r,
             )  # fmt: skip
         worst = cfg.max_wait_s + cfg.max_delay_s

@@ -337,7 +337,7 @@ def route_layer(
             for c in range(hi + 1, n_c):
                 new = m | (one << c)
                 if size == n_fixed + 2:
-                    if not pair_ok[hi, c]:
+                    if not pair_ok[hi, c] or not _has(prev, int(fixed | (one << c))):
                         continue
                 else:
                     ok = True
