@@ -79,11 +79,20 @@ def test_pickups_and_dropoffs_match_sumo(reactive_run: Path) -> None:
     rides = sumo_rides(reactive_run)
     served = [r for r in read_requests(reactive_run) if r["status"] == "served"]
     assert served
+    # The live events the controller ran on saw each ride within a few steps of SUMO.
+    live: dict[tuple[str, str], tuple[float, str]] = {}
+    for line in (reactive_run / "events.jsonl").read_text().splitlines():
+        e = json.loads(line)
+        if e["event"] in ("pickup", "dropoff"):
+            live[e["request"], e["event"]] = (e["t"], e["vehicle"])
     for r in served:
         depart, arrival, vehicle = rides[r["request_id"]]
-        # SUMO logs the ride from the step the person boards; we see it that same step.
-        assert abs(float(r["t_pickup"]) - depart) <= 1.0
-        assert abs(float(r["t_dropoff"]) - arrival) <= 1.0
+        t_pick, taxi = live[r["request_id"], "pickup"]
+        t_drop, _ = live[r["request_id"], "dropoff"]
+        assert taxi == vehicle and 0 <= t_pick - depart <= 3 and 0 <= t_drop - arrival <= 3
+        # requests.csv carries SUMO's own times
+        assert float(r["t_pickup"]) == pytest.approx(depart, abs=0.01)
+        assert float(r["t_dropoff"]) == pytest.approx(arrival, abs=0.01)
         assert r["vehicle"] == vehicle
         wait = float(r["t_pickup"]) - float(r["t_request"])
         assert wait == pytest.approx(float(r["wait_s"]), abs=0.02)
