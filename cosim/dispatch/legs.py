@@ -95,9 +95,6 @@ class LegTimes:
             self._limit_s[row] = best[link]
             self._partial[row] = is_partial[i]
 
-    def has(self, link: int) -> bool:
-        return link in self._row
-
     def into(self, link: int) -> NDArray[np.float64]:
         """Time from every link to `link` (inf beyond its search limit, and everywhere if
         it was never required: its deadline had passed)."""

@@ -15,7 +15,7 @@ sum of its passengers' dropoff times less constants.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal
 
 StopKind = Literal["pickup", "dropoff"]
@@ -49,10 +49,6 @@ class Request:
     def cost_base_s(self) -> float:
         """Dropoff time minus this is the passenger's wait + delay."""
         return self.t_request_s + self.direct_s
-
-    def relaxed(self, latest_pickup_s: float) -> Request:
-        """The same request with a later pickup limit (a late vehicle is on its way)."""
-        return replace(self, latest_pickup_s=max(self.latest_pickup_s, latest_pickup_s))
 
 
 @dataclass(frozen=True)
@@ -101,10 +97,6 @@ class Plan:
     pickups: tuple[str, ...] = ()  # requests this plan picks up
     rebalanced: bool = False  # sent by the rebalancing step, not by the ILP
     late: bool = False  # someone on board cannot arrive in time any more; deadlines dropped
-
-    @property
-    def end_link(self) -> int | None:
-        return self.stops[-1].link if self.stops else None
 
 
 @dataclass(frozen=True)

@@ -295,12 +295,6 @@ class SumoKernel:
         self.stats.arrived += sim.getArrivedNumber()
         self.stats.teleports += sim.getStartingTeleportNumber()
 
-    def odometer_m(self, taxi_id: str) -> float:
-        return float(libsumo.vehicle.getDistance(taxi_id))
-
-    def now_s(self) -> float:
-        return float(libsumo.simulation.getTime())
-
     def link_states(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Mean speed (m/s) and vehicle count of every link, in `link_ids` order.
 
