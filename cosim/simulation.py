@@ -32,19 +32,24 @@ a run that dies still leaves what it had.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from cosim._io import atomic_path, ensure_output_dir, write_json_atomic, write_text_atomic
+from cosim._io import (
+    atomic_path,
+    ensure_output_dir,
+    write_csv_atomic,
+    write_json_atomic,
+    write_text_atomic,
+)
 from cosim.config import Config, dumps
 from cosim.demand.build import build_demand
 from cosim.dispatch.model import Onboard, Request, Snapshot, Vehicle
@@ -518,8 +523,8 @@ class CoSimulation:
     ) -> None:
         from cosim import plots
 
-        _write_csv(self.out / "requests.csv", REQUEST_COLUMNS, [o.row() for o in outcomes])
-        _write_csv(self.out / "epochs.csv", EPOCH_COLUMNS, epochs_rows)
+        write_csv_atomic(self.out / "requests.csv", REQUEST_COLUMNS, [o.row() for o in outcomes])
+        write_csv_atomic(self.out / "epochs.csv", EPOCH_COLUMNS, epochs_rows)
         write_json_atomic(self.out / "summary.json", summary)
         write_text_atomic(self.out / "config.toml", dumps(self.config))
         figures = ensure_output_dir(self.out / "figures")
@@ -549,11 +554,3 @@ def dispatch_is_safe(
     (state 0) still lists the dropoff it idles at, which is harmless.
     """
     return taxi_state == 0 or next_stop_person is None or next_stop_person in open_res
-
-
-def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> None:
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as stream:
-        out: IO[str] = stream
-        writer = csv.writer(out, lineterminator="\n")
-        writer.writerow(header)
-        writer.writerows(rows)

@@ -23,7 +23,7 @@ from xml.parsers import expat
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim._io import atomic_path
+from cosim._io import atomic_path, write_csv_atomic
 from cosim.demand.locations import LinkLocator
 from cosim.errors import DemandError, NetworkError
 from cosim.geo import Projection
@@ -262,13 +262,11 @@ def _xml_rows(path: Path) -> list[_Row]:
 
 def write_requests_csv(path: str | Path, requests: Requests, graph: LinkGraph) -> None:
     """Write `requests` as CSV (request_id, t_request_s, origin, destination link ids)."""
-    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as stream:
-        writer = csv.writer(stream, lineterminator="\n")
-        writer.writerow(["request_id", *CSV_COLUMNS])
-        for rid, t, o, d in zip(
-            requests.ids, requests.t_s, requests.origin, requests.destination, strict=True
-        ):
-            writer.writerow([rid, repr(float(t)), graph.link_ids[o], graph.link_ids[d]])
+    rows = zip(requests.ids, requests.t_s, requests.origin, requests.destination, strict=True)
+    write_csv_atomic(
+        path, ["request_id", *CSV_COLUMNS],
+        ([rid, repr(float(t)), graph.link_ids[o], graph.link_ids[d]] for rid, t, o, d in rows),
+    )  # fmt: skip
 
 
 def write_requests_xml(path: str | Path, requests: Requests, graph: LinkGraph) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import time
 from collections.abc import Sequence
@@ -14,7 +13,13 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from cosim._io import atomic_path, ensure_output_dir, file_digest, write_json_atomic
+from cosim._io import (
+    atomic_path,
+    ensure_output_dir,
+    file_digest,
+    write_csv_atomic,
+    write_json_atomic,
+)
 from cosim.config import Config
 from cosim.demand.build import locations_file, network_file
 from cosim.demand.locations import build_clusters, read_locations
@@ -275,11 +280,11 @@ def write_partition(result: PartitionResult, out_dir: str | Path) -> None:
     from cosim import plots
 
     out = ensure_output_dir(out_dir)
-    with atomic_path(out / "regions.csv") as tmp, open(tmp, "w", newline="") as stream:
-        writer = csv.writer(stream, lineterminator="\n")
-        writer.writerow(["link_id", "region"])
-        for lid, region in zip(result.graph.link_ids, result.link_region, strict=True):
-            writer.writerow([lid, int(region)])
+    write_csv_atomic(
+        out / "regions.csv", ["link_id", "region"],
+        ([lid, int(region)] for lid, region in zip(result.graph.link_ids, result.link_region,
+                                                    strict=True)),
+    )  # fmt: skip
     write_json_atomic(out / "partition.json", result.summary)
     figures = ensure_output_dir(out / "figures")
     drawings = {
