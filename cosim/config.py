@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from cosim.dispatch.registry import POLICIES
 from cosim.errors import ConfigError
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
@@ -158,13 +159,7 @@ def _absolute(section: str, key: str, value: Any, base: Path) -> Any:
 _CHOICES = {
     ("demand", "profile"): ("evening_peak", "flat"),
     ("dispatch", "travel_times"): ("dynamic", "static"),
-    ("dispatch", "policy"): (
-        "dpgmm",
-        "reactive",
-        "sumo:greedy",
-        "sumo:greedyShared",
-        "sumo:routeExtension",
-    ),
+    ("dispatch", "policy"): tuple(POLICIES),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

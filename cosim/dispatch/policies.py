@@ -26,6 +26,7 @@ from cosim.dispatch.assignment import assign, kl_costs
 from cosim.dispatch.legs import LegTimes
 from cosim.dispatch.model import Plan, Snapshot
 from cosim.dispatch.rebalance import rebalance
+from cosim.dispatch.registry import policy_spec
 from cosim.dispatch.shareability import (
     reachable_vehicles,
     request_pairs,
@@ -209,17 +210,15 @@ class Dispatcher:
         )
 
 
-POLICIES = ("reactive", "dpgmm")
-
-
 def make_policy(
     name: str, oracle: TravelTimeOracle, config: DispatchConfig, *,
     link_region: NDArray[np.int64] | None = None,
     q: NDArray[np.float64] | Callable[[float], NDArray[np.float64]] | None = None,
 ) -> Dispatcher:  # fmt: skip
-    """The policy registered as `name` ("reactive" or "dpgmm")."""
-    if name == "reactive":
+    """Our policy registered as `name` (see `cosim.dispatch.registry`)."""
+    spec = policy_spec(name)
+    if spec.builtin:
+        raise ValueError(f"{name} is SUMO's own dispatcher, not one of ours")
+    if not spec.kl_term:
         return Dispatcher(oracle, config, w_r=0.0)
-    if name == "dpgmm":
-        return Dispatcher(oracle, config, w_r=config.w_r, link_region=link_region, q=q)
-    raise ValueError(f"unknown dispatch policy {name!r}; known: {', '.join(POLICIES)}")
+    return Dispatcher(oracle, config, w_r=config.w_r, link_region=link_region, q=q)
