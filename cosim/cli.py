@@ -141,16 +141,18 @@ def _table(summaries: list[dict], labels: list[str]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from cosim.simulation import CoSimulation
+    from cosim.supervisor import run_supervised
 
     config = _config(args)
     out = Path(args.out) if args.out else Path("results") / "runs" / config.run_id()
-    summary = CoSimulation(config, out).run()
+    outcome = run_supervised(config, out)
     label = f"{config.dispatch.policy}/{config.dispatch.travel_times}"
-    print(_table([summary], [label]))
-    print(
-        f"wrote {out}/summary.json, requests.csv, epochs.csv, events.jsonl, config.toml, figures/"
-    )
+    print(_table([outcome.summary], [label]))
+    if outcome.exit_status:
+        print(f"cosim run: {outcome.message}", file=sys.stderr)
+        return outcome.exit_status
+    print(f"wrote {out}/summary.json, requests.csv, epochs.csv, events.jsonl, config.toml, "
+          "figures/")  # fmt: skip
     return 0
 
 

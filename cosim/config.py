@@ -60,6 +60,10 @@ class TrafficConfig:
     warmup_s: float = 900.0  # background traffic runs this long before dispatch starts
     speed_sample_s: float = 30.0
     speed_smoothing: float = 0.5  # weight of the newest sample in the moving average
+    # SUMO's --time-to-teleport for the co-simulation; 0 = never. A jam teleport can carry a
+    # taxi past the end of its route: SUMO 1.28 then removes it with its customers and
+    # later crashes on their reservations (docs/sumo-notes.md).
+    teleport_after_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -171,7 +175,8 @@ _POSITIVE = {
     ("dispatch", "trip_budget_s"), ("dispatch", "ilp_time_limit_s"),
 }  # fmt: skip
 _NON_NEGATIVE = {
-    ("traffic", "background_scale"), ("traffic", "warmup_s"), ("dispatch", "w_r"),
+    ("traffic", "background_scale"), ("traffic", "warmup_s"), ("traffic", "teleport_after_s"),
+    ("dispatch", "w_r"),
     ("dispatch", "max_vehicles_per_request"), ("dispatch", "ilp_gap"),
     ("demand", "od_slice_s"), ("demand", "od_smoothing"), ("demand", "begin_s"), ("sim", "begin_s"),
     ("demand", "seed"), ("demand", "training_seed"), ("partition", "seed"), ("sim", "seed"),

@@ -1,22 +1,36 @@
-"""Service metrics from what SUMO did: pure functions over the run's records.
+"""Service metrics from what SUMO did: pure functions over the run's events.
 
-The inputs are the per-request outcomes (request time, pickup and dropoff as
-SUMO reported them) and each taxi's odometer log (a reading at every pickup
-and dropoff, with the number of passengers after it). Plans never enter: a
-run of SUMO's own dispatchers is scored by the same code.
+`RunEvents` replays events.jsonl (`cosim.events`) into the request ledger,
+each taxi's odometer log (a reading at every pickup and dropoff, with the
+number of passengers after it), the epochs and the faults. `outcomes` turns
+the ledger into per-request outcomes (request time, pickup and dropoff as
+SUMO reported them), and `summarize` those into summary.json's keys. Plans
+never enter: a run of SUMO's own dispatchers is scored by the same code, and
+so is a run whose SUMO crashed, over the events it left.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from cosim.events import (
+    DroppedOff,
+    Ended,
+    EpochDone,
+    Event,
+    Fault,
+    Odometers,
+    Phase,
+    PickedUp,
+    Started,
+)
+from cosim.ledger import Ledger, State
 
 STATUSES = ("served", "rejected", "unfinished")
 REQUEST_COLUMNS = ["request_id", "t_request", "origin_link", "dest_link", "status", "vehicle",
@@ -53,23 +67,6 @@ class Outcome:
         return [self.request_id, f"{self.t_request:.2f}", self.origin_link, self.dest_link,
                 self.status, self.vehicle, num(self.t_pickup), num(self.t_dropoff),
                 num(self.wait_s), num(self.delay_s), num(self.direct_s)]  # fmt: skip
-
-
-def sumo_rides(personinfo: Path) -> dict[str, tuple[float, float, str]]:
-    """person -> (boarding, alighting, vehicle) of each finished taxi ride in SUMO's
-    personinfo output: SUMO's own record of the pickups and dropoffs."""
-    rides: dict[str, tuple[float, float, str]] = {}
-    if not personinfo.exists():
-        return rides
-    for _, elem in ET.iterparse(personinfo):
-        if elem.tag == "personinfo":
-            for ride in elem.iter("ride"):
-                if ride.get("vehicle") and ride.get("arrival") not in (None, "-1", "-1.00"):
-                    rides[elem.get("id", "")] = (float(ride.get("depart", "nan")),
-                                                 float(ride.get("arrival", "nan")),
-                                                 ride.get("vehicle", ""))  # fmt: skip
-            elem.clear()
-    return rides
 
 
 @dataclass(frozen=True)
@@ -155,3 +152,119 @@ def _reasons(outcomes: Any) -> dict[str, int]:
     for o in outcomes:
         out[o.reason] = out.get(o.reason, 0) + 1
     return out
+
+
+STATUSES_OF_RUN = ("complete", "interrupted", "crashed")
+
+
+@dataclass
+class RunEvents:
+    """A run's events, replayed: what the outputs are computed from."""
+
+    started: Started | None = None
+    ledger: Ledger = field(default_factory=Ledger)
+    log: dict[str, list[Reading]] = field(default_factory=dict)
+    epochs: list[EpochDone] = field(default_factory=list)
+    faults: dict[str, int] = field(default_factory=dict)
+    ended: Ended | None = None
+    last_t_s: float = math.nan
+    last_phase: str = ""
+
+    @classmethod
+    def replay(cls, events: Iterable[Event]) -> RunEvents:
+        run = cls()
+        for event in events:
+            run.apply(event)
+        return run
+
+    def apply(self, event: Event) -> None:
+        self.ledger.apply(event)
+        self.last_t_s = event.t
+        if isinstance(event, Started):
+            self.started = event
+        elif isinstance(event, Phase):
+            self.last_phase = event.phase
+        elif isinstance(event, (PickedUp, DroppedOff)):
+            begin = self.started.begin_s if self.started else event.t
+            log = self.log.setdefault(event.vehicle, [Reading(begin, 0.0, 0)])
+            aboard = log[-1].passengers + (1 if isinstance(event, PickedUp) else -1)
+            if math.isfinite(event.odometer_m):
+                log.append(Reading(event.t, event.odometer_m, max(aboard, 0)))
+        elif isinstance(event, Odometers):
+            for taxi, (odo, aboard) in event.taxis.items():
+                begin = self.started.begin_s if self.started else event.t
+                self.log.setdefault(taxi, [Reading(begin, 0.0, 0)]).append(
+                    Reading(event.t, float(odo), int(aboard))
+                )
+        elif isinstance(event, EpochDone):
+            self.epochs.append(event)
+        elif isinstance(event, Fault):
+            self.faults[event.fault] = self.faults.get(event.fault, 0) + 1
+        elif isinstance(event, Ended):
+            self.ended = event
+
+
+NOT_PICKED_UP = "not picked up by the end of the run"
+ON_BOARD_AT_END = "on board at the end of the run"
+NOT_YET_REQUESTED = "its request time was not reached"
+_WHEN = {"complete": "by the end of the run", "interrupted": "when the run was interrupted",
+         "crashed": "when SUMO crashed"}  # fmt: skip
+
+
+def outcomes(
+    ledger: Ledger, *, status: str = "complete",
+    rides: Mapping[str, tuple[float, float, str]] | None = None,
+) -> list[Outcome]:  # fmt: skip
+    """Each request's outcome, in request order. `rides` (SUMO person -> boarding,
+    alighting, vehicle: SUMO's own record) replace the times the events saw for
+    the rides SUMO finished; `status` words the reasons of unfinished ones."""
+    when = _WHEN.get(status, "by the end of the run")
+    out = []
+    for r in sorted(ledger.records.values(), key=lambda r: (r.t_request_s, r.id)):
+        pickup, dropoff, vehicle = r.t_pickup_s, r.t_dropoff_s, r.vehicle
+        if r.state is State.SERVED:
+            result, reason = "served", ""
+            if rides and r.person in rides:
+                pickup, dropoff, vehicle = rides[r.person]
+        elif r.state is State.REJECTED:
+            result, reason = "rejected", r.reason
+        else:
+            result = "unfinished"
+            if r.state is State.ONBOARD:
+                reason = f"on board {when}"
+            elif r.state is State.FUTURE and status != "complete":
+                reason = f"{NOT_YET_REQUESTED} {when}"
+            else:
+                reason = f"not picked up {when}"
+        if result != "served":
+            dropoff = math.nan
+        out.append(Outcome(r.id, r.t_request_s, r.origin, r.destination, result, vehicle,
+                           pickup, dropoff, r.direct_s, reason))  # fmt: skip
+    return out
+
+
+def summarize_run(
+    run: RunEvents, *, status: str, max_wait_s: float, max_delay_s: float, wall_time_s: float,
+    rides: Mapping[str, tuple[float, float, str]] | None = None,
+) -> tuple[list[Outcome], dict[str, Any]]:  # fmt: skip
+    """The outcomes and summary.json of a replayed run ended with `status`."""
+    if status not in STATUSES_OF_RUN:
+        raise ValueError(f"unknown run status {status!r}")
+    results = outcomes(run.ledger, status=status, rides=rides)
+    s = run.started
+    decided = [e for e in run.epochs if e.total_s is not None]
+    begin = s.begin_s if s else math.nan
+    summary = summarize(
+        results, run.log, max_wait_s=max_wait_s, max_delay_s=max_delay_s,
+        dispatch_times_s=[float(e.total_s) for e in decided if e.total_s is not None],
+        customers_per_vehicle=[e.occupancy for e in run.epochs],
+        fleet_size=s.fleet_size if s else 0, epochs=len(run.epochs),
+        sim_time_s=(s.end_s - s.begin_s) if s else 0.0, wall_time_s=wall_time_s,
+        policy=s.policy if s else "", travel_times=s.travel_times if s else "",
+        network=s.network if s else "", seed=s.seed if s else 0,
+    )  # fmt: skip
+    summary["status"] = status
+    summary["simulated_to_s"] = round(run.last_t_s - begin, 2) if s else None
+    summary["teleports"] = run.ended.teleports if run.ended else None
+    summary["faults"] = dict(sorted(run.faults.items()))
+    return results, summary

@@ -1,102 +1,97 @@
-"""The co-simulation: SUMO meso with taxis and background traffic, dispatched every epoch.
+"""The co-simulation's epoch loop: SUMO meso with taxis and background traffic,
+dispatched every epoch. It runs in the supervised child (`cosim.supervisor`).
 
 Before the first epoch SUMO runs the background traffic alone for
 `traffic.warmup_s`; then the fleet enters, sampled from trip origins, and
-every `dispatch.epoch_s` the loop runs these phases, in this order:
+every `dispatch.epoch_s` the loop runs these phases, in this order (each
+announced by a `phase` event, so a crash names the last one):
 
 1. **persons**: the requests of the coming epoch become SUMO persons that ask
    for a taxi at their request time;
-2. **advance**: SUMO runs to the epoch's end; pickups and dropoffs are
-   recorded as SUMO reports them, with the taxi's odometer;
-3. **read**: the fleet (link, position, passengers), the open reservations
-   (new requests join the pool) and the link speeds (smoothed);
-4. **oracle**: `travel_times = "dynamic"` plans on SUMO's current smoothed
+2. **advance**: SUMO runs to the epoch's end; pickups, dropoffs, taxi
+   teleports and taxis leaving the simulation are recorded as SUMO reports
+   them, with the taxi's odometer;
+3. **read**: the fleet (link, position, passengers), the new reservations
+   (their requests join the pool) and the link speeds (smoothed);
+4. **repair**: committed requests of a taxi that left SUMO get a new person
+   and go back to the pool; a customer who left with the taxi is rejected;
+   a taxi that passed a stop it still owes is sent through its stops again;
+5. **oracle**: `travel_times = "dynamic"` plans on SUMO's current smoothed
    speeds; `"static"` (the paper's assumption) on the smoothed speeds at the
    end of the warm-up, never updated;
-5. **snapshot**: vehicles with their passengers and committed requests, and
+6. **snapshot**: vehicles with their passengers and committed requests, and
    the pool;
-6. **policy**: plans, rejections and the epoch record;
-7. **apply**: each plan with new pickups goes to SUMO (`dispatchTaxi`); a
-   refusal is logged and its requests stay in the pool; a rejected request's
-   person leaves SUMO;
-8. **emit**: the epoch's row of epochs.csv and its events.
+7. **policy**: plans, rejections and the epoch record;
+8. **apply**: each plan with new pickups goes to SUMO (`dispatchTaxi`) unless a
+   guard finds it unsafe; a refusal is a fault and its requests stay in the
+   pool; a rejected request's person leaves SUMO;
+9. **emit**: the epoch's record.
 
-Once SUMO has a reservation in a taxi's plan it cannot take it back (1.28),
-so a dispatched request is committed to its taxi; requests not yet dispatched
-may go to any vehicle. With `dispatch.policy = "sumo:..."` SUMO's own
-dispatcher runs instead of phases 4-7, on the same scenario, and requests
-still waiting `dispatch.reject_after_s` after their request time are
-rejected, as ours would be. Events stream to events.jsonl as they happen, so
-a run that dies still leaves what it had.
+Every change of a request's state is an event (`cosim.events`), written to
+events.jsonl and applied to the loop's ledger (`cosim.ledger`) in one step:
+the outputs are computed from the same events. Once SUMO has a reservation
+in a taxi's plan it cannot take it back (1.28), so a dispatched request is
+committed to its taxi. With a `sumo:...` policy SUMO's own dispatcher runs
+instead of phases 4-8, on the same scenario, and requests still waiting
+`dispatch.reject_after_s` after their request time are rejected, as ours
+would be.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from cosim._io import (
-    atomic_path,
-    ensure_output_dir,
-    write_csv_atomic,
-    write_json_atomic,
-    write_text_atomic,
-)
-from cosim.config import Config, dumps
+from cosim._io import ensure_output_dir
+from cosim.config import Config
 from cosim.demand.build import build_demand
 from cosim.dispatch.model import Onboard, Request, Snapshot, Vehicle
-from cosim.metrics import REQUEST_COLUMNS, Outcome, Reading, summarize, sumo_rides
+from cosim.dispatch.registry import PolicySpec, policy_spec
+from cosim.events import (
+    Dispatched,
+    DroppedOff,
+    Ended,
+    EpochDone,
+    Event,
+    EventLog,
+    Fault,
+    Fleet,
+    Joined,
+    Known,
+    Odometers,
+    Phase,
+    PickedUp,
+    Rejected,
+    Released,
+    Skipped,
+    Started,
+)
+from cosim.ledger import Ledger, Record, State
 from cosim.paths import TravelTimeOracle
 from cosim.traffic.background import routed_background
 from cosim.traffic.speeds import SpeedSampler
-from cosim.traffic.sumo import SumoKernel, taxi_options, taxi_type_xml
+from cosim.traffic.sumo import SumoKernel, Taxi, fleet_run_options
 
-EPOCH_COLUMNS = [
-    "t",
-    "n_new",
-    "n_pool",
-    "n_rv_edges",
-    "n_trips",
-    "ilp_s",
-    "total_s",
-    "objective",
-    "n_assigned",
-    "n_rebalanced",
-]
-NOT_PICKED_UP = "not picked up by the end of the run"
-ON_BOARD_AT_END = "on board at the end of the run"
+PHASES = ("persons", "advance", "read", "repair", "oracle", "snapshot", "policy", "apply",
+          "emit")  # fmt: skip
 TIMED_OUT = "waited dispatch.reject_after_s without a pickup"
 SAME_LINK = "origin and destination are the same link"
+LOST_ON_BOARD = "its taxi left the simulation with the customer on board"
+TAXI_LEFT = "its taxi left the simulation before the pickup"
+IN_SEGMENT = "a stop lies in the taxi's meso segment or behind it"
+IN_PROGRESS = "a stop is in progress"
+NO_RESERVATION = "a stop has no open reservation"
 
 
-@dataclass
-class Record:
-    """One request through the run."""
-
-    id: str
-    t_request_s: float
-    origin: int
-    destination: int
-    state: str = "future"  # future, waiting, committed, onboard, served, rejected
-    direct_s: float = math.nan  # with SUMO's speeds when it joined the pool (metrics)
-    plan_direct_s: float = math.nan  # with the policy's travel times (planning)
-    latest_pickup_s: float = math.nan
-    vehicle: str = ""
-    t_pickup_s: float = math.nan
-    t_dropoff_s: float = math.nan
-    reason: str = ""
-
-
-class CoSimulation:
-    """One `cosim run` (see the module docstring)."""
+class EpochLoop:
+    """One co-simulation (see the module docstring). `stop()` true ends it early,
+    at the next simulation step, as "interrupted"."""
 
     def __init__(
         self,
@@ -105,452 +100,419 @@ class CoSimulation:
         *,
         progress: bool = True,
         sumo_options: Sequence[str] = (),
+        stop: Callable[[], bool] = lambda: False,
     ) -> None:
-        self.sumo_options = list(sumo_options)  # appended to ours (e.g. more additional files)
         self.config = config
         self.out = ensure_output_dir(out_dir)
         self.progress = progress
-        self._by_vehicle: dict[str, list[Record]] = {}
+        self.sumo_options = list(sumo_options)  # appended to ours (e.g. more additional files)
+        self.stop = stop
+        self.ledger = Ledger()
+        self.watch: set[str] = set()  # SUMO persons not yet picked up
+        self.riding: dict[str, str] = {}  # SUMO person -> taxi
+        self.request_of: dict[str, str] = {}  # SUMO person -> request id
+        self._log: EventLog | None = None
+
+    # ------------------------------------------------------------------ events
+    def emit(self, event: Event) -> None:
+        """Write the event, then apply it to the ledger: the two never disagree."""
+        assert self._log is not None
+        self._log.write(event)
+        self.ledger.apply(event)
+
+    def _phase(self, t_s: float, epoch: int, name: str) -> None:
+        self.emit(Phase(t_s, epoch, name))
 
     # ------------------------------------------------------------------ run
-    def run(self) -> dict[str, Any]:
+    def run(self) -> str:
+        """Run to the end (or until `stop()`); returns "complete" or "interrupted"."""
+        with EventLog(self.out / "events.jsonl") as log:
+            self._log = log
+            return self._run()
+
+    def _run(self) -> str:
         cfg = self.config
         started = time.perf_counter()
+        sim, disp = cfg.sim, cfg.dispatch
+        spec = policy_spec(disp.policy)
         demand = build_demand(cfg)
         graph = demand.graph
-        sim, disp = cfg.sim, cfg.dispatch
         begin, end = sim.begin_s, sim.begin_s + sim.duration_s
+        self.emit(Started(
+            begin, begin, end, disp.epoch_s, cfg.fleet.size, cfg.fleet.capacity, disp.policy,
+            disp.travel_times, str(demand.net_path), sim.seed,
+        ))  # fmt: skip
         req = demand.requests
-        window = (req.t_s >= begin) & (req.t_s < end)
-        self.records = {
-            rid: Record(rid, float(t), int(o), int(d))
-            for rid, t, o, d, inside in zip(
-                req.ids, req.t_s, req.origin, req.destination, window, strict=True
-            )
-            if inside
-        }
-        for r in self.records.values():
-            if r.origin == r.destination:  # no ride to give: never sent to SUMO
-                r.state, r.reason, r.direct_s = "rejected", SAME_LINK, 0.0
+        order = sorted(
+            (float(t), rid, int(o), int(d))
+            for rid, t, o, d in zip(req.ids, req.t_s, req.origin, req.destination, strict=True)
+            if begin <= t < end
+        )
+        ids = graph.link_ids
+        for t_req, rid, o, d in order:
+            self.emit(Known(begin, rid, t_req, ids[o], ids[d]))
+            self.request_of[rid] = rid
+            if o == d:  # no ride to give: never sent to SUMO
+                self.emit(Rejected(begin, rid, SAME_LINK))
+        self.link_index = {lid: i for i, lid in enumerate(ids)}
         routes, _ = routed_background(demand.trips, graph, demand.net_path, progress=self.progress)
         # Both plan on link times as SUMO meso realizes them (segments of whole steps).
         self.truth = TravelTimeOracle(graph, meso=True)
         self.plan_oracle = (
             self.truth if disp.travel_times == "dynamic" else TravelTimeOracle(graph, meso=True)
         )
-        builtin = disp.policy.startswith("sumo:")
-        policy = None if builtin else self._policy(demand)
-        link_index = {lid: i for i, lid in enumerate(graph.link_ids)}
-        self.length_m = graph.length_m
-        sumo_dir = ensure_output_dir(self.out / "sumo")
-        vtype = sumo_dir / "fleet.add.xml"
-        write_text_atomic(vtype, taxi_type_xml(cfg.fleet.capacity))
-        extra = list(self.sumo_options)
-        additional = [str(vtype)]
-        if "--additional-files" in extra:  # merged with ours: SUMO reads one list
-            k = extra.index("--additional-files")
-            additional.append(extra[k + 1])
-            del extra[k : k + 2]
-        options = [
-            *taxi_options(disp.policy[5:] if builtin else "traci", period_s=disp.epoch_s),
-            "--additional-files",
-            ",".join(additional),
-            "--tripinfo-output",
-            str(sumo_dir / "tripinfo.xml"),
-            "--tripinfo-output.write-unfinished",
-            "true",
-            "--personinfo-output",
-            str(sumo_dir / "personinfo.xml"),
-            *extra,
-        ]
+        policy = None if spec.builtin else self._policy(demand, spec)
+        options = fleet_run_options(
+            ensure_output_dir(self.out / "sumo"), dispatcher=spec.sumo_algorithm,
+            period_s=disp.epoch_s, capacity=cfg.fleet.capacity,
+            extra=["--time-to-teleport", repr(cfg.traffic.teleport_after_s or -1.0),
+                   *self.sumo_options],
+        )  # fmt: skip
         kernel = SumoKernel(
-            demand.net_path,
-            graph.link_ids,
-            route_files=[routes],
-            begin_s=begin - cfg.traffic.warmup_s,
-            end_s=end + 1,
-            scale=cfg.traffic.background_scale,
-            seed=sim.seed,
+            demand.net_path, ids, route_files=[routes], begin_s=begin - cfg.traffic.warmup_s,
+            end_s=end + 1, scale=cfg.traffic.background_scale, seed=sim.seed,
             extra_options=options,
-        )
+        )  # fmt: skip
         sampler = SpeedSampler(graph.speed_limit_mps, smoothing=cfg.traffic.speed_smoothing)
-        rng = np.random.default_rng(sim.seed)
-        origins = demand.trips.origin
         taxi_ids = [f"taxi{i}" for i in range(cfg.fleet.size)]
-        # Odometers start at 0 when the taxis enter, at the first epoch.
-        self.log: dict[str, list[Reading]] = {t: [Reading(begin, 0.0, 0)] for t in taxi_ids}
-        self.watch: set[str] = set()
-        self.riding: dict[str, str] = {}
-        epochs_rows: list[list[Any]] = []
-        dispatch_times: list[float] = []
-        occupancy: list[float] = []
         n_epochs = math.ceil(sim.duration_s / disp.epoch_s - 1e-9)
+        status = "complete"
         with (
-            open(self.out / "events.jsonl", "w", buffering=1) as events,
             kernel,
-            tqdm(
-                total=sim.duration_s,
-                unit="sim s",
-                desc=f"run {disp.policy}",
-                disable=not self.progress,
-            ) as bar,
-        ):
-            self.events = events
+            tqdm(total=sim.duration_s, unit="sim s", desc=f"run {disp.policy}",
+                 disable=not self.progress) as bar,
+        ):  # fmt: skip
             t = begin - cfg.traffic.warmup_s
-            while t < begin:  # warm-up: background traffic alone
+            while t < begin and not self.stop():  # warm-up: background traffic alone
                 t = min(t + cfg.traffic.speed_sample_s, begin)
                 kernel.step_to(t)
                 sampler.update(t, *kernel.link_states())
             if self.plan_oracle is not self.truth:  # static: the warm-up's speeds, held fixed
                 self.plan_oracle.set_speeds(sampler.speeds_mps)
-            for taxi, link in zip(taxi_ids, rng.choice(origins, size=len(taxi_ids)), strict=True):
-                kernel.add_taxi(taxi, graph.link_ids[int(link)])
-            self._emit("fleet", t=begin, taxis=len(taxi_ids))
-            pending = sorted(
-                (r for r in self.records.values() if r.state == "future"),
-                key=lambda r: r.t_request_s,
-            )
+            rng = np.random.default_rng(sim.seed)
+            starts = rng.choice(demand.trips.origin, size=len(taxi_ids))
+            for taxi, link in zip(taxi_ids, starts, strict=True):
+                kernel.add_taxi(taxi, ids[int(link)])
+            self.emit(Fleet(begin, len(taxi_ids)))
+            pending = [r for r in self.ledger.in_state(State.FUTURE)]
             next_person = 0
             for k in range(1, n_epochs + 1):
+                if self.stop():
+                    status = "interrupted"
+                    break
                 t_end = min(begin + k * disp.epoch_s, end)
-                # 1. persons
+                self._phase(t_end, k, "persons")
                 while next_person < len(pending) and pending[next_person].t_request_s < t_end:
                     r = pending[next_person]
-                    kernel.add_person(
-                        r.id, graph.link_ids[r.origin], graph.link_ids[r.destination], r.t_request_s
-                    )
-                    self.watch.add(r.id)
+                    kernel.add_person(r.person, r.origin, r.destination, r.t_request_s)
+                    self.watch.add(r.person)
                     next_person += 1
-                # 2. advance
-                for ev in kernel.advance(t_end, self.watch, self.riding):
-                    self._person_event(ev.kind, ev.person, ev.taxi, ev.t_s, ev.odometer_m)
+                self._phase(t_end, k, "advance")
+                for ev in kernel.advance(t_end, self.watch, self.riding, stop=self.stop):
+                    self._step_event(ev.kind, ev.person, ev.taxi, ev.t_s, ev.odometer_m)
+                if self.stop():
+                    status = "interrupted"
+                    break
                 bar.update(t_end - bar.n - begin)
                 if k == n_epochs:
                     break
-                # 3. read
+                self._phase(t_end, k, "read")
                 sampler.update(t_end, *kernel.link_states())
                 self.truth.set_speeds(sampler.speeds_mps)
                 taxis = kernel.taxis(taxi_ids)
                 if k == 1 and len(taxis) < len(taxi_ids):
-                    self._emit("fleet_lost", t=t_end, present=len(taxis), expected=len(taxi_ids))
+                    present = f"{len(taxis)} of {len(taxi_ids)} taxis present"
+                    self.emit(Fault(t_end, "fleet_lost", detail=present))
                 # SUMO's own dispatchers: no reservations are read (see SumoKernel.advance).
-                open_res = {} if policy is None else {r.person: r for r in kernel.reservations()}
-                n_new = self._join_pool(open_res, t_end, all_due=policy is None)
-                self._release_orphans({tx.id for tx in taxis}, t_end)
-                self._index_committed()
-                operating = [tx for tx in taxis if tx.persons or self._committed(tx.id)]
-                planned = sum(len(tx.persons) + len(self._committed(tx.id)) for tx in operating)
-                occupancy.append(planned / len(operating) if operating else 0.0)
+                if policy is not None:
+                    kernel.new_reservations()
+                n_new = self._join_pool(kernel.reservation_of, t_end, all_due=policy is None)
+                occupancy = self._occupancy(taxis)
                 if policy is None:
                     self._time_out(kernel, t_end)
-                    epochs_rows.append([t_end, n_new, self._n_waiting()] + [""] * 7)
+                    self.emit(EpochDone(t_end, n_new, len(self.ledger.in_state(State.WAITING)),
+                                        occupancy=occupancy))  # fmt: skip
                     continue
-                # 4-5. oracle (the dynamic one is the truth oracle) and snapshot
-                snapshot = self._snapshot(taxis, link_index, t_end)
-                # 6. policy
+                self._phase(t_end, k, "repair")
+                self._repair(kernel, taxis, t_end)
+                self._phase(t_end, k, "snapshot")  # the oracle phase is the read's set_speeds
+                snapshot = self._snapshot(taxis, t_end)
+                self._phase(t_end, k, "policy")
                 result = policy(snapshot)
                 rec = result.record
-                dispatch_times.append(rec.total_s)
-                # 7. apply
-                self._apply(kernel, result, open_res, t_end)
-                # 8. emit
-                epochs_rows.append(
-                    [
-                        t_end,
-                        n_new,
-                        rec.n_pool,
-                        rec.n_rv_edges,
-                        rec.n_trips,
-                        round(rec.ilp_s, 4),
-                        round(rec.total_s, 4),
-                        round(rec.objective, 2),
-                        rec.n_assigned,
-                        rec.n_rebalanced,
-                    ]
-                )
-                self._emit(
-                    "epoch",
-                    t=t_end,
-                    **{
-                        k2: getattr(rec, k2)
-                        for k2 in (
-                            "n_pool",
-                            "n_rv_edges",
-                            "n_trips",
-                            "n_assigned",
-                            "n_rebalanced",
-                            "n_rejected",
-                            "n_reroute_failed",
-                            "total_s",
-                        )
-                    },
-                    occupancy=occupancy[-1],
-                )
-            final_taxis = kernel.taxis(taxi_ids)
-        for tx in final_taxis:  # close every odometer log at the end of the run
-            self.log[tx.id].append(Reading(end, tx.odometer_m, len(tx.persons)))
-        # SUMO's own record of each finished ride is the one scored; the events saw the
-        # same rides a step or two late (a person is seen in the taxi after boarding).
-        for person, (board, alight, taxi) in sumo_rides(sumo_dir / "personinfo.xml").items():
-            ride = self.records.get(person)
-            if ride is not None and ride.state == "served":
-                ride.t_pickup_s, ride.t_dropoff_s, ride.vehicle = board, alight, taxi
-        outcomes = self._outcomes(graph.link_ids)
-        summary = summarize(
-            outcomes,
-            self.log,
-            max_wait_s=disp.max_wait_s,
-            max_delay_s=disp.max_delay_s,
-            dispatch_times_s=dispatch_times,
-            customers_per_vehicle=occupancy,
-            fleet_size=cfg.fleet.size,
-            epochs=len(epochs_rows),
-            sim_time_s=sim.duration_s,
-            wall_time_s=time.perf_counter() - started,
-            policy=disp.policy,
-            travel_times=disp.travel_times,
-            network=str(demand.net_path),
-            seed=sim.seed,
-        )
-        summary["teleports"] = kernel.stats.teleports
-        self._write(outcomes, epochs_rows, summary, occupancy)
-        return summary
+                self._phase(t_end, k, "apply")
+                skipped = self._apply(kernel, taxis, result, t_end)
+                self._phase(t_end, k, "emit")
+                self.emit(EpochDone(
+                    t_end, n_new, rec.n_pool, rec.n_rv_edges, rec.n_trips, round(rec.ilp_s, 4),
+                    round(rec.total_s, 4), round(rec.objective, 2), rec.n_assigned,
+                    rec.n_rebalanced, rec.n_rejected, rec.n_reroute_failed, skipped,
+                    rec.ilp_status, occupancy,
+                ))  # fmt: skip
+                if rec.ilp_status != "optimal":
+                    self.emit(Fault(t_end, "ilp_fallback", detail=rec.ilp_status))
+            final = kernel.taxis(taxi_ids)
+            odometers = {tx.id: (tx.odometer_m, len(tx.persons)) for tx in final}
+            t_now = kernel_time(kernel, end)
+            self.emit(Odometers(t_now, odometers))
+            # Said before SUMO closes: what the run simulated is all in the events by now.
+            self.emit(Ended(t_now, status, time.perf_counter() - started,
+                            kernel.stats.teleports))  # fmt: skip
+            self._phase(t_now, n_epochs, "close")
+        return status
 
     # ------------------------------------------------------------ phases
-    def _policy(self, demand: Any) -> Any:
+    def _policy(self, demand: Any, spec: PolicySpec) -> Any:
         from cosim.demand.od import training_q
         from cosim.dispatch.policies import make_policy
         from cosim.partition.pipeline import link_regions
 
         cfg = self.config
-        if cfg.dispatch.policy == "reactive":
-            return make_policy("reactive", self.plan_oracle, cfg.dispatch)
+        if not spec.kl_term:
+            return make_policy(spec.name, self.plan_oracle, cfg.dispatch)
         regions = link_regions(cfg, demand.net_path, demand.graph, progress=self.progress)
         n_regions = int(regions.max()) + 1
         q = training_q(demand.graph, demand.clusters, cfg.demand, regions, n_regions=n_regions)
-        return make_policy("dpgmm", self.plan_oracle, cfg.dispatch, link_region=regions, q=q.at)
+        return make_policy(spec.name, self.plan_oracle, cfg.dispatch, link_region=regions,
+                           q=q.at)  # fmt: skip
 
-    def _join_pool(self, open_res: dict[str, Any], t_s: float, *, all_due: bool) -> int:
+    def _step_event(self, kind: str, person: str, taxi: str, t_s: float, odo: float) -> None:
+        rid = self.request_of.get(person, "")
+        if kind == "pickup" and rid:
+            self.emit(PickedUp(t_s, rid, taxi, odo))
+        elif kind == "dropoff" and rid:
+            self.emit(DroppedOff(t_s, rid, taxi, odo))
+        elif kind == "teleport":
+            self.emit(Fault(t_s, "teleport", vehicle=taxi))
+        elif kind == "taxi_gone":
+            self.emit(Fault(t_s, "vehicle_lost", vehicle=taxi))
+            # SUMO removed the customers on board with it (they never arrive).
+            for r in self.ledger.in_state(State.ONBOARD):
+                if r.vehicle == taxi:
+                    self.emit(Fault(t_s, "customer_lost", vehicle=taxi, request=r.id))
+                    self.emit(Rejected(t_s, r.id, LOST_ON_BOARD))
+
+    def _join_pool(self, reservation_of: dict[str, str], t_s: float, *, all_due: bool) -> int:
         """Requests SUMO now lists (or, with `all_due`, all those due by now) join the
         pool; their direct times are taken now."""
         new = [
             r
-            for r in self.records.values()
-            if (r.state == "future" and (r.id in open_res or (all_due and r.t_request_s <= t_s)))
-            # picked up within the epoch of its request (SUMO's own dispatchers can be that quick)
-            or (r.state in ("onboard", "served") and math.isnan(r.direct_s))
-        ]
+            for r in self.ledger.records.values()
+            if (r.state is State.FUTURE and (r.person in reservation_of
+                                             or (all_due and r.t_request_s <= t_s)))
+            # picked up within the epoch of its request (SUMO's own dispatchers can be quick)
+            or (r.state in (State.ONBOARD, State.SERVED) and math.isnan(r.direct_s))
+        ]  # fmt: skip
         if not new:
             return 0
-        origins = [r.origin for r in new]
+        origins = [self.link_index[r.origin] for r in new]
         truth = self.truth.from_links(origins)
         plan = truth if self.plan_oracle is self.truth else self.plan_oracle.from_links(origins)
         graph = self.truth.graph
         truth_link = graph.link_time_s(self.truth.speeds_mps, meso=True)
         plan_link = graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
-        joined = 0
+        joined = sum(r.state is State.FUTURE for r in new)
         for i, r in enumerate(new):
-            if r.state == "future":
-                r.state = "waiting"
-                joined += 1
+            o, d = origins[i], self.link_index[r.destination]
             # The customer waits at the start of the origin link; the graph measures from
             # its end. The ride covers the origin link too, so the direct time does; the
             # planner, picking up at the link's end, gets the link's time to do so.
-            r.direct_s = float(truth_link[r.origin] + truth[i, r.destination])
-            r.plan_direct_s = float(plan[i, r.destination])
-            r.latest_pickup_s = (
-                r.t_request_s + self.config.dispatch.max_wait_s + float(plan_link[r.origin])
-            )
-            self._emit("request", t=t_s, request=r.id, t_request=r.t_request_s)
+            self.emit(Joined(
+                t_s, r.id, float(truth_link[o] + truth[i, d]), float(plan[i, d]),
+                r.t_request_s + self.config.dispatch.max_wait_s + float(plan_link[o]),
+            ))  # fmt: skip
         return joined
 
-    def _committed(self, taxi: str) -> list[Record]:
-        return self._by_vehicle.get(taxi, [])
+    def _occupancy(self, taxis: list[Taxi]) -> float:
+        """Planned customers per operating vehicle (one with anyone on board or due)."""
+        committed = self.ledger.committed_to()
+        operating = [tx for tx in taxis if tx.persons or tx.id in committed]
+        planned = sum(len(tx.persons) + len(committed.get(tx.id, ())) for tx in operating)
+        return planned / len(operating) if operating else 0.0
 
-    def _release_orphans(self, present: set[str], t_s: float) -> None:
-        """Committed requests whose taxi has left SUMO go back to the pool."""
-        for r in self.records.values():
-            if r.state == "committed" and r.vehicle not in present:
-                self._emit("vehicle_lost", t=t_s, request=r.id, vehicle=r.vehicle)
-                r.state, r.vehicle = "waiting", ""
+    def _repair(self, kernel: SumoKernel, taxis: list[Taxi], t_s: float) -> None:
+        """Put right what SUMO did to the fleet since the last epoch (DESIGN.md 6)."""
+        present = {tx.id for tx in taxis}
+        for r in self.ledger.in_state(State.COMMITTED):
+            if r.vehicle not in present or r.vehicle not in kernel.fleet:
+                # SUMO still holds the reservation for the vanished taxi: touching it would
+                # crash SUMO, so the customer asks again as a new person.
+                old = r.person
+                kernel.remove_person(old)
+                self.watch.discard(old)
+                person = f"{r.id}#{sum(1 for p in self.request_of if self.request_of[p] == r.id)}"
+                kernel.add_person(person, r.origin, r.destination, t_s)
+                self.request_of[person] = r.id
+                self.watch.add(person)
+                self.emit(Released(t_s, r.id, TAXI_LEFT, person))
+        committed = self.ledger.committed_to()
+        for tx in taxis:
+            owed = committed.get(tx.id, [])
+            if not owed and not tx.persons:
+                continue
+            pending = [s for s in kernel.stops(tx.id) if s.act and self._owed(s)]
+            sequence = [s.reservation for s in pending]
+            have_pickup = {s.person for s in pending if s.act == "pickup"}
+            have_dropoff = {s.person for s in pending if s.act == "dropOff"}
+            missing = []
+            for r in owed:  # committed but SUMO lost the stop: ride it at the end
+                if r.person not in have_pickup:
+                    missing += [r.person, r.person]
+            for p in tx.persons:
+                if p in self.request_of and p not in have_dropoff:
+                    missing.append(p)
+            behind = bool(pending) and kernel.stop_is_behind(tx.id, pending[0])
+            if not missing and not behind:
+                continue
+            why = "stop_missed" if behind else "stop_dropped"
+            self.emit(Fault(t_s, why, vehicle=tx.id,
+                            request=self.request_of.get(pending[0].person, "") if behind
+                            else self.request_of.get(missing[0], "")))  # fmt: skip
+            res = sequence + [kernel.reservation_of[p] for p in missing
+                              if p in kernel.reservation_of]  # fmt: skip
+            reason = self._unsafe(kernel, tx, [(s.edge, s.pos_m) for s in pending])
+            if reason is not None or not res:
+                continue  # tried again next epoch
+            error = kernel.dispatch(tx.id, res)
+            if error is not None:
+                self.emit(Fault(t_s, "dispatch_refused", vehicle=tx.id, detail=error))
+                continue
+            persons = [s.person for s in pending] + missing
+            self.emit(Dispatched(t_s, tx.id, [self.request_of.get(p, p) for p in persons], [],
+                                 [math.nan] * len(persons), repair=why))  # fmt: skip
 
-    def _index_committed(self) -> None:
-        self._by_vehicle = {}
-        for r in self.records.values():
-            if r.state == "committed":
-                self._by_vehicle.setdefault(r.vehicle, []).append(r)
+    def _owed(self, stop: Any) -> bool:
+        """Whether a customer stop in SUMO's list is still to be made."""
+        rid = self.request_of.get(stop.person)
+        if rid is None or rid not in self.ledger:
+            return False
+        state = self.ledger[rid].state
+        if stop.act == "pickup":
+            return state is State.COMMITTED and self.ledger[rid].person == stop.person
+        return state in (State.COMMITTED, State.ONBOARD)
 
     def _request(self, r: Record) -> Request:
         return Request(
             r.id,
             r.t_request_s,
-            r.origin,
-            r.destination,
+            self.link_index[r.origin],
+            self.link_index[r.destination],
             r.plan_direct_s,
             r.latest_pickup_s,
             r.plan_direct_s + self.config.dispatch.max_delay_s,
         )
 
-    def _snapshot(self, taxis: list[Any], link_index: dict[str, int], t_s: float) -> Snapshot:
-        link_time = self.plan_oracle.graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
+    def _snapshot(self, taxis: list[Taxi], t_s: float) -> Snapshot:
+        graph = self.plan_oracle.graph
+        link_time = graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
+        committed = self.ledger.committed_to()
         vehicles = []
         for tx in taxis:
-            link = link_index.get(tx.edge)
+            link = self.link_index.get(tx.edge)
             if link is None:
                 continue  # off the link graph this step (it will be back next epoch)
-            frac = min(max(tx.pos_m / max(self.length_m[link], 1e-9), 0.0), 1.0)
-            onboard = tuple(
-                Onboard(self._request(self.records[p]), self.records[p].t_pickup_s)
-                for p in tx.persons
-                if p in self.records
-            )
-            committed = tuple(self._request(r) for r in self._committed(tx.id))
+            frac = min(max(tx.pos_m / max(graph.length_m[link], 1e-9), 0.0), 1.0)
+            onboard = []
+            for p in tx.persons:
+                rid = self.request_of.get(p)
+                if rid is not None and self.ledger[rid].state is State.ONBOARD:
+                    r = self.ledger[rid]
+                    onboard.append(Onboard(self._request(r), r.t_pickup_s))
             vehicles.append(
                 Vehicle(
                     tx.id,
                     link,
                     (1.0 - frac) * float(link_time[link]),
                     self.config.fleet.capacity,
-                    onboard,
-                    committed,
+                    tuple(onboard),
+                    tuple(self._request(r) for r in committed.get(tx.id, [])),
                 )
             )
-        pool = tuple(self._request(r) for r in self.records.values() if r.state == "waiting")
+        pool = tuple(self._request(r) for r in self.ledger.in_state(State.WAITING))
         return Snapshot(t_s, tuple(vehicles), pool)
 
-    def _apply(self, kernel: SumoKernel, result: Any, open_res: dict[str, Any], t_s: float) -> None:
+    def _unsafe(self, kernel: SumoKernel, taxi: Taxi, stops: list[tuple[str, float]]) -> str | None:
+        """Why sending a moving taxi through `stops` (edge, position) now could lose a
+        stop, or None. In meso a stop is made when the taxi enters the segment that
+        holds it; one in its current segment, or behind it on its edge, is passed by,
+        and the taxi then leaves the simulation at the end of its route. (An idle
+        taxi is parked: SUMO routes it round a loop to such a stop.)"""
+        if kernel.taxi_state(taxi.id) == 0:
+            return None
+        for edge, pos_m in stops:
+            if edge != taxi.edge:
+                return None  # only the stops before the taxi leaves its edge matter
+            if pos_m < taxi.pos_m + kernel.segment_m(edge) + 1.0:
+                return IN_SEGMENT
+        return None
+
+    def _apply(self, kernel: SumoKernel, taxis: list[Taxi], result: Any, t_s: float) -> int:
+        """Send the plans to SUMO; returns how many were held back by a guard."""
+        by_id = {tx.id: tx for tx in taxis}
         for rid, reason in result.rejected.items():
-            r = self.records[rid]
-            r.state, r.reason = "rejected", reason
-            kernel.remove_person(rid)
-            self.watch.discard(rid)
-            self._emit("reject", t=t_s, request=rid, reason=reason)
+            r = self.ledger[rid]
+            kernel.remove_person(r.person)
+            self.watch.discard(r.person)
+            self.emit(Rejected(t_s, rid, reason))
+        skipped = 0
         for vid, plan in result.plans.items():
             if not plan.pickups:
                 continue  # nothing new for this taxi: SUMO keeps its plan
-            stops = [s.request_id for s in plan.stops]
-            if any(p not in open_res for p in stops):
-                self._emit(
-                    "dispatch_skipped", t=t_s, vehicle=vid, reason="a stop has no open reservation"
-                )
+            persons = [self.ledger[s.request_id].person for s in plan.stops]
+            reason = None
+            if any(p not in kernel.reservation_of for p in persons):
+                reason = NO_RESERVATION
+            elif vid not in by_id or vid not in kernel.fleet:
+                reason = "the taxi is gone"
+            else:
+                next_person = kernel.next_customer_stop(vid)
+                open_now = {r.person for r in self.ledger.in_state(
+                    State.WAITING, State.COMMITTED, State.ONBOARD)}  # fmt: skip
+                if not dispatch_is_safe(kernel.taxi_state(vid), next_person, open_now):
+                    reason = IN_PROGRESS
+                else:
+                    reason = self._unsafe(kernel, by_id[vid], [
+                        (self.ledger[s.request_id].origin, 0.0) if s.kind == "pickup"
+                        else (self.ledger[s.request_id].destination, math.inf)
+                        for s in plan.stops
+                    ])  # fmt: skip
+            if reason is not None:
+                self.emit(Skipped(t_s, vid, reason))
+                skipped += 1
                 continue
-            next_person = kernel.next_customer_stop(vid)
-            if not dispatch_is_safe(kernel.taxi_state(vid), next_person, open_res):
-                state = self.records[next_person].state if next_person in self.records else "?"
-                self._emit(
-                    "dispatch_skipped",
-                    t=t_s,
-                    vehicle=vid,
-                    reason="a stop is in progress",
-                    person=next_person,
-                    person_state=state,
-                )
-                continue
-            error = kernel.dispatch(vid, [open_res[p].id for p in stops])
+            error = kernel.dispatch(vid, [kernel.reservation_of[p] for p in persons])
             if error is not None:
-                self._emit("dispatch_refused", t=t_s, vehicle=vid, error=error)
+                self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
                 continue
-            for rid in plan.pickups:
-                r = self.records[rid]
-                r.state, r.vehicle = "committed", vid
-                if rid in result.latest_pickup_s:  # a late vehicle is on its way
-                    r.latest_pickup_s = result.latest_pickup_s[rid]
-            self._emit("dispatch", t=t_s, vehicle=vid, stops=stops, rebalanced=plan.rebalanced)
+            self.emit(Dispatched(
+                t_s, vid, [s.request_id for s in plan.stops], list(plan.pickups),
+                [float(s.t_s) for s in plan.stops], plan.rebalanced,
+                {rid: float(v) for rid, v in result.latest_pickup_s.items()
+                 if rid in plan.pickups},
+            ))  # fmt: skip
+        return skipped
 
     def _time_out(self, kernel: SumoKernel, t_s: float) -> None:
         """SUMO's dispatchers: requests waiting too long are rejected, as ours would be."""
         limit = self.config.dispatch.reject_after_s
-        for r in self.records.values():
-            if r.state == "waiting" and t_s > r.t_request_s + limit:
-                r.state, r.reason = "rejected", TIMED_OUT
-                kernel.remove_person(r.id)
-                self.watch.discard(r.id)
-                self._emit("reject", t=t_s, request=r.id, reason=TIMED_OUT)
-
-    def _n_waiting(self) -> int:
-        return sum(r.state == "waiting" for r in self.records.values())
-
-    def _person_event(self, kind: str, person: str, taxi: str, t_s: float, odo: float) -> None:
-        r = self.records.get(person)
-        if r is None:
-            return
-        if kind == "pickup":
-            r.state, r.vehicle, r.t_pickup_s = "onboard", taxi, t_s
-        else:
-            r.state, r.t_dropoff_s = "served", t_s
-        log = self.log.setdefault(taxi, [Reading(self.config.sim.begin_s, 0.0, 0)])
-        aboard = log[-1].passengers + (1 if kind == "pickup" else -1)
-        if math.isfinite(odo):
-            log.append(Reading(t_s, odo, max(aboard, 0)))
-        self._emit(kind, t=t_s, request=person, vehicle=taxi, odometer_m=odo)
-
-    def _emit(self, kind: str, **fields: Any) -> None:
-        self.events.write(json.dumps({"event": kind, **fields}) + "\n")
-
-    # ------------------------------------------------------------ outputs
-    def _outcomes(self, link_ids: list[str]) -> list[Outcome]:
-        out = []
-        for r in sorted(self.records.values(), key=lambda r: (r.t_request_s, r.id)):
-            if r.state == "served":
-                status, reason = "served", ""
-            elif r.state == "rejected":
-                status, reason = "rejected", r.reason
-            else:
-                status = "unfinished"
-                reason = ON_BOARD_AT_END if r.state == "onboard" else NOT_PICKED_UP
-            out.append(
-                Outcome(
-                    r.id,
-                    r.t_request_s,
-                    link_ids[r.origin],
-                    link_ids[r.destination],
-                    status,
-                    r.vehicle,
-                    r.t_pickup_s,
-                    r.t_dropoff_s,
-                    r.direct_s,
-                    reason,
-                )
-            )
-        return out
-
-    def _write(
-        self,
-        outcomes: list[Outcome],
-        epochs_rows: list[list[Any]],
-        summary: dict[str, Any],
-        occupancy: list[float],
-    ) -> None:
-        from cosim import plots
-
-        write_csv_atomic(self.out / "requests.csv", REQUEST_COLUMNS, [o.row() for o in outcomes])
-        write_csv_atomic(self.out / "epochs.csv", EPOCH_COLUMNS, epochs_rows)
-        write_json_atomic(self.out / "summary.json", summary)
-        write_text_atomic(self.out / "config.toml", dumps(self.config))
-        figures = ensure_output_dir(self.out / "figures")
-        begin, epoch = self.config.sim.begin_s, self.config.dispatch.epoch_s
-        times = [begin + (k + 1) * epoch for k in range(len(occupancy))]
-        drawings = plots.run_figures(
-            outcomes,
-            self.log,
-            times,
-            occupancy,
-            max_wait_s=self.config.dispatch.max_wait_s,
-            max_delay_s=self.config.dispatch.max_delay_s,
-        )
-        for name, (fig, _) in drawings.items():
-            with atomic_path(figures / name) as tmp:
-                fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
+        for r in self.ledger.in_state(State.WAITING):
+            if t_s > r.t_request_s + limit:
+                kernel.remove_person(r.person)
+                self.watch.discard(r.person)
+                self.emit(Rejected(t_s, r.id, TIMED_OUT))
 
 
-def dispatch_is_safe(
-    taxi_state: int, next_stop_person: str | None, open_res: dict[str, Any]
-) -> bool:
+def kernel_time(kernel: SumoKernel, default_s: float) -> float:
+    """SUMO's current time (the run may have ended early)."""
+    return kernel.time_s() if kernel.running else default_s
+
+
+def dispatch_is_safe(taxi_state: int, next_stop_person: str | None, open_now: set[str]) -> bool:
     """Whether re-dispatching a taxi now is safe (DESIGN.md 4b).
 
     Re-dispatching while a pickup or dropoff stop is in progress can crash
     SUMO meso. A busy taxi (state 1-3) whose next customer stop belongs to a
-    person with no open reservation any more is at such a stop. An idle taxi
+    person with no open ride (not waiting, committed or on board) is at such a stop. An idle taxi
     (state 0) still lists the dropoff it idles at, which is harmless.
     """
-    return taxi_state == 0 or next_stop_person is None or next_stop_person in open_res
+    return taxi_state == 0 or next_stop_person is None or next_stop_person in open_now

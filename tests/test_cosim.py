@@ -13,7 +13,9 @@ import pytest
 
 from cosim.config import load_config
 from cosim.metrics import REQUEST_COLUMNS
-from cosim.simulation import EPOCH_COLUMNS, CoSimulation, dispatch_is_safe
+from cosim.results import EPOCH_COLUMNS
+from cosim.simulation import EpochLoop, dispatch_is_safe
+from cosim.supervisor import run_supervised
 from tests.conftest import run_cli
 
 SUMMARY_KEYS = {
@@ -21,7 +23,7 @@ SUMMARY_KEYS = {
     "service_rate", "ontime_rate", "wait_mean_s", "wait_p95_s", "delay_mean_s",
     "customers_per_vehicle_mean", "distance_per_served_km", "vkt_km", "empty_km", "fleet_size",
     "vehicles_used", "epochs", "dispatch_time_p50_s", "dispatch_time_p95_s", "sim_time_s",
-    "wall_time_s", "policy", "travel_times", "network", "seed",
+    "wall_time_s", "policy", "travel_times", "network", "seed", "status", "faults",
 }  # fmt: skip
 CAPACITY = 2
 
@@ -39,7 +41,8 @@ def town_config(small_town: Path, **overrides: object):
 @pytest.fixture(scope="module")
 def reactive_run(small_town: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("reactive")
-    CoSimulation(town_config(small_town), out, progress=False).run()
+    outcome = run_supervised(town_config(small_town), out, progress=False)
+    assert outcome.exit_status == 0, outcome.message
     return out
 
 
@@ -136,8 +139,9 @@ def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path
 
 
 def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: Path) -> None:
-    summary = CoSimulation(town_config(small_town, **{"sim.duration_s": 150}), tmp_path,
-                           progress=False).run()  # fmt: skip
+    summary = run_supervised(town_config(small_town, **{"sim.duration_s": 150}), tmp_path,
+                             progress=False).summary  # fmt: skip
+    assert summary["status"] == "complete"
     assert summary["requests_unfinished"] > 0
     assert (summary["requests_served"] + summary["requests_rejected"]
             + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
@@ -146,7 +150,7 @@ def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: P
 
 
 def test_dispatch_guard() -> None:
-    open_res = {"p1": object()}
+    open_res = {"p1"}
     assert dispatch_is_safe(0, "gone", open_res)  # idle at its last dropoff
     assert dispatch_is_safe(1, None, open_res)
     assert dispatch_is_safe(2, "p1", open_res)
@@ -190,11 +194,12 @@ def test_dynamic_plans_see_a_slowed_link_and_static_ones_do_not(
     )
     speeds = {}
     for mode in ("dynamic", "static"):
-        sim = CoSimulation(
+        # In this process, not supervised: the test reads the loop's oracle afterwards.
+        sim = EpochLoop(
             town_config(small_town, **{"dispatch.travel_times": mode, "sim.duration_s": 300}),
             tmp_path / mode, progress=False, sumo_options=["--additional-files", str(vss)],
         )  # fmt: skip
-        sim.run()
+        assert sim.run() == "complete"
         speeds[mode] = float(sim.plan_oracle.speeds_mps[busiest])
     limit = float(graph.speed_limit_mps[busiest])
     assert speeds["dynamic"] < 0.5 * limit

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.metrics import Outcome, Reading, distances_m, summarize, sumo_rides
+from cosim.metrics import Outcome, Reading, distances_m, summarize
+from cosim.traffic.outputs import personinfo_rides as sumo_rides
 
 
 def outcome(

@@ -37,6 +37,13 @@ class Assignment:
     gap: float  # worst relative MIP gap over the components HiGHS solved
     components: int
     seconds: float
+    # Per component HiGHS did not solve to optimality: what was used instead, and why.
+    fallbacks: tuple[str, ...] = ()
+
+    @property
+    def status(self) -> str:
+        """ "optimal", or the components' fallbacks (e.g. "time limit: greedy start")."""
+        return "; ".join(sorted(set(self.fallbacks))) or "optimal"
 
 
 def kl_costs(
@@ -102,6 +109,7 @@ def assign(
     chosen: list[int] = []
     covered: set[int] = set()
     objective, gap = 0.0, 0.0
+    fallbacks: list[str] = []
     for comp_trips in by_comp.values():
         comp_requests = sorted({r for i in comp_trips for r in trips[i].requests})
         if len({trips[i].vehicle for i in comp_trips}) == 1:
@@ -110,8 +118,11 @@ def assign(
             ]
             comp_gap = 0.0
         else:
-            pick, comp_gap = _solve_ilp(trips, comp_trips, comp_requests, cost, penalty,
-                                        time_limit_s=time_limit_s, mip_gap=mip_gap)  # fmt: skip
+            pick, comp_gap, fallback = _solve_ilp(trips, comp_trips, comp_requests, cost,
+                                                  penalty, time_limit_s=time_limit_s,
+                                                  mip_gap=mip_gap)  # fmt: skip
+            if fallback:
+                fallbacks.append(fallback)
         chosen += pick
         gap = max(gap, comp_gap)
         got = {r for i in pick for r in trips[i].requests}
@@ -123,7 +134,13 @@ def assign(
     # Requests no trip could take are unassigned in every solution: their penalty is a constant.
     objective += float(penalty[[r for r in unassigned if label[n_v + r] not in by_comp]].sum())
     return Assignment(
-        sorted(chosen), unassigned, objective, gap, n_comp, time.perf_counter() - start
+        sorted(chosen),
+        unassigned,
+        objective,
+        gap,
+        n_comp,
+        time.perf_counter() - start,
+        tuple(fallbacks),
     )
 
 
@@ -173,7 +190,9 @@ _BANNER_SHOWN = False
 def _solve_ilp(
     trips: list[Trip], trip_ids: list[int], requests: list[int], cost: NDArray[np.float64],
     penalty: NDArray[np.float64], *, time_limit_s: float, mip_gap: float,
-) -> tuple[list[int], float]:  # fmt: skip
+) -> tuple[list[int], float, str]:  # fmt: skip
+    """One component on HiGHS: the chosen trips, the MIP gap, and "" or what was used
+    instead of an optimal solution and why."""
     vehicles = sorted({trips[i].vehicle for i in trip_ids})
     v_row = {v: k for k, v in enumerate(vehicles)}
     r_row = {r: len(vehicles) + k for k, r in enumerate(requests)}
@@ -213,13 +232,22 @@ def _solve_ilp(
     solution.col_value = list(warm)
     solution.value_valid = True
     h.setSolution(solution)
-    h.run()
+    try:
+        h.run()
+    except Exception as exc:  # HiGHS failing must not end the run: the start is valid
+        return start_pick, float("inf"), f"HiGHS error ({exc}): greedy start"
     status = h.getModelStatus()
     values = np.asarray(h.getSolution().col_value)
     feasible = h.getInfo().primal_solution_status == 2  # kSolutionStatusFeasible
-    if values.size != n_col or not (status == highspy.HighsModelStatus.kOptimal or feasible):
+    optimal = status == highspy.HighsModelStatus.kOptimal
+    why = (
+        "time limit"
+        if status == highspy.HighsModelStatus.kTimeLimit
+        else (f"HiGHS {h.modelStatusToString(status)}")
+    )
+    if values.size != n_col or not (optimal or feasible):
         # No usable incumbent (a time limit hit early, or a solver failure): the greedy
         # start is a valid assignment, so the epoch goes on with it.
-        return start_pick, float("inf")
+        return start_pick, float("inf"), f"{why}: greedy start"
     pick = [trip_ids[k] for k in range(n_t) if values[k] > 0.5]
-    return pick, float(h.getInfo().mip_gap)
+    return pick, float(h.getInfo().mip_gap), "" if optimal else f"{why}: best incumbent"

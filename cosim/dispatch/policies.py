@@ -66,6 +66,7 @@ class EpochRecord:
     ilp_s: float
     rebalance_s: float
     total_s: float
+    ilp_status: str = "optimal"  # or what the ILP fell back to, and why
 
 
 @dataclass(frozen=True)
@@ -199,7 +200,7 @@ class Dispatcher:
             n_rejected=len(rb.rejected), n_reroute_failed=reroute_failed,
             searches_s=searches_s, rv_s=rv_s, rr_s=rr_s,
             trips_s=trips_s, ilp_s=ilp_s, rebalance_s=rebalance_s,
-            total_s=time.perf_counter() - t_total,
+            total_s=time.perf_counter() - t_total, ilp_status=result.status,
         )  # fmt: skip
         return EpochResult(
             plans,

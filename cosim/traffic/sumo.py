@@ -10,12 +10,18 @@ progress kills the process in meso (DESIGN.md 4b), and a zero duration leaves
 no such window open. Each taxi starts with a 1 s stop at the end of its start
 link, without which a taxi on a one-link route leaves the network before its
 idle behaviour begins. Requests are persons with one taxi ride.
+
+What else SUMO 1.28 needs from its caller to stay alive is in
+`docs/sumo-notes.md`: above all, a taxi must never leave the simulation while
+it holds reservations, and reservations that SUMO still lists for a person it
+has removed must never be read.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -25,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosim.errors import CosimError
+from cosim.graph import MESO_SEGMENT_M
 from cosim.network.netconvert import sumo_binary
 
 MESO_OPTIONS = [
@@ -42,6 +49,7 @@ MESO_OPTIONS = [
 
 
 TAXI_TYPE = "cosim_taxi"
+_STOP_ACTS = re.compile(r"(pickup|dropOff) (\S+) \(([^)]*)\)")  # in a stop's actType
 
 
 def taxi_type_xml(capacity: int) -> str:
@@ -67,6 +75,31 @@ def taxi_options(dispatcher: str, *, period_s: float) -> list[str]:
     ]  # fmt: skip
 
 
+def fleet_run_options(
+    out_dir: Path, *, dispatcher: str, period_s: float, capacity: int,
+    extra: Sequence[str] = (),
+) -> list[str]:  # fmt: skip
+    """SUMO options for a co-simulation writing into `out_dir`: the fleet's vehicle
+    type (written there), the taxi device, and SUMO's trip and person records.
+    `extra` options are appended; its --additional-files are merged with ours."""
+    vtype = out_dir / "fleet.add.xml"
+    vtype.write_text(taxi_type_xml(capacity), encoding="utf-8")
+    extra = list(extra)
+    additional = [str(vtype)]
+    if "--additional-files" in extra:  # SUMO reads one list
+        k = extra.index("--additional-files")
+        additional.append(extra[k + 1])
+        del extra[k : k + 2]
+    return [
+        *taxi_options(dispatcher, period_s=period_s),
+        "--additional-files", ",".join(additional),
+        "--tripinfo-output", str(out_dir / "tripinfo.xml"),
+        "--tripinfo-output.write-unfinished", "true",
+        "--personinfo-output", str(out_dir / "personinfo.xml"),
+        *extra,
+    ]  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Reservation:
     id: str
@@ -86,12 +119,25 @@ class Taxi:
 
 
 @dataclass(frozen=True)
-class PersonEvent:
+class StepEvent:
+    """What `SumoKernel.advance` saw happen at one step."""
+
     t_s: float
-    kind: str  # "pickup" or "dropoff"
+    kind: str  # "pickup", "dropoff" (person, taxi), "taxi_gone", "teleport" (taxi)
     person: str
     taxi: str
     odometer_m: float  # the taxi's, at that step (nan if it is gone)
+
+
+@dataclass(frozen=True)
+class Stop:
+    """One pickup or dropoff among a taxi's remaining stops."""
+
+    edge: str
+    pos_m: float
+    act: str  # "pickup" or "dropOff"
+    person: str
+    reservation: str
 
 
 @dataclass
@@ -142,6 +188,8 @@ class SumoKernel:
         self._cmd = [str(sumo_binary("sumo"))] + [x for kv in options.items() for x in kv]
         self._started = False
         self._present = set()
+        self.fleet: set[str] = set()  # taxis added and not yet seen leaving
+        self.reservation_of: dict[str, str] = {}  # person -> reservation id, once seen
 
     def start(self) -> SumoKernel:
         if SumoKernel._active is not None:
@@ -171,6 +219,14 @@ class SumoKernel:
     ) -> None:
         self.close()
 
+    @property
+    def running(self) -> bool:
+        return self._started
+
+    def time_s(self) -> float:
+        """SUMO's simulated time now."""
+        return float(libsumo.simulation.getTime())
+
     def step_to(self, t_s: float) -> None:
         """Advance one second at a time up to `t_s`, counting insertions and teleports."""
         sim = libsumo.simulation
@@ -184,8 +240,23 @@ class SumoKernel:
         route = f"_start_{taxi_id}"
         libsumo.route.add(route, [edge])
         libsumo.vehicle.add(taxi_id, route, typeID=TAXI_TYPE, depart="now")
-        length = libsumo.lane.getLength(f"{edge}_0")
-        libsumo.vehicle.setStop(taxi_id, edge, pos=length, duration=1.0)
+        # The stop must be on a lane the taxi may use: lane 0 is often a sidewalk.
+        lane = self._passenger_lane(edge)
+        length = libsumo.lane.getLength(f"{edge}_{lane}")
+        libsumo.vehicle.setStop(taxi_id, edge, pos=length, laneIndex=lane, duration=1.0)
+        self.fleet.add(taxi_id)
+
+    @staticmethod
+    def _passenger_lane(edge: str) -> int:
+        """The rightmost lane of `edge` that allows passenger cars."""
+        for i in range(libsumo.edge.getLaneNumber(edge)):
+            lane = f"{edge}_{i}"
+            allowed = libsumo.lane.getAllowed(lane)
+            if (not allowed or "passenger" in allowed) and "passenger" not in (
+                libsumo.lane.getDisallowed(lane)
+            ):
+                return i
+        return 0
 
     _present: set[str]  # persons SUMO has inserted (a person asked about before errs)
 
@@ -205,12 +276,21 @@ class SumoKernel:
             libsumo.person.remove(person_id)
         self._present.discard(person_id)
 
-    def reservations(self) -> list[Reservation]:
-        """Every open reservation (not yet delivered)."""
-        return [
+    def new_reservations(self) -> list[Reservation]:
+        """The reservations no taxi holds yet (states new and retrieved).
+
+        Only these are listed: SUMO 1.28 also lists the reservations taxis hold,
+        including those of persons it removed with a vanished taxi, and reading
+        those crashes it (`std::bad_alloc` or a segmentation fault). Each
+        person's reservation id is remembered in `reservation_of`.
+        """
+        out = [
             Reservation(r.id, r.persons[0] if r.persons else "", r.fromEdge, r.toEdge, r.state)
-            for r in libsumo.person.getTaxiReservations(0)
+            for r in libsumo.person.getTaxiReservations(1 | 2)
         ]
+        for r in out:
+            self.reservation_of[r.person] = r.id
+        return out
 
     def taxis(self, taxi_ids: Sequence[str]) -> list[Taxi]:
         """Position, passengers and odometer of each taxi still in the simulation."""
@@ -235,15 +315,41 @@ class SumoKernel:
         except (libsumo.TraCIException, ValueError):
             return -1
 
+    def stops(self, taxi_id: str) -> list[Stop]:
+        """The taxi's remaining customer stops, one per pickup or dropoff, in order.
+
+        SUMO names a stop's actions in its actType: "pickup p0 (12)", or several
+        joined by commas where customers board and alight at the same place.
+        """
+        out = []
+        for s in libsumo.vehicle.getStops(taxi_id):
+            edge = s.lane.rsplit("_", 1)[0]
+            for act, person, reservation in _STOP_ACTS.findall(s.actType):
+                out.append(Stop(edge, float(s.endPos), act, person, reservation))
+        return out
+
+    def stop_is_behind(self, taxi_id: str, stop: Stop) -> bool:
+        """Whether the taxi cannot reach `stop` on its current route: the stop's edge is
+        not ahead on the route, or it is the current edge and the taxi is past it."""
+        v = libsumo.vehicle
+        route = v.getRoute(taxi_id)
+        index = v.getRouteIndex(taxi_id)
+        ahead = route[index + 1 :] if index >= 0 else route
+        if stop.edge in ahead:
+            return False
+        return not (stop.edge == v.getRoadID(taxi_id) and stop.pos_m > v.getLanePosition(taxi_id))
+
+    def segment_m(self, edge: str) -> float:
+        """The length of the meso segments of `edge` (SUMO splits an edge into
+        round(length / 98 m) equal segments, at least one)."""
+        length = libsumo.lane.getLength(f"{edge}_0")
+        return length / max(1, int(length / MESO_SEGMENT_M + 0.5))
+
     def next_customer_stop(self, taxi_id: str) -> str | None:
         """The person of the taxi's next stop if it is a pickup or dropoff, else None."""
         stops = libsumo.vehicle.getStops(taxi_id, 1)
-        if not stops:
-            return None
-        parts = stops[0].actType.split()  # "pickup p0 (0)" or "dropOff p0 (0)"
-        if len(parts) >= 2 and parts[0] in ("pickup", "dropOff"):
-            return str(parts[1])
-        return None
+        acts = _STOP_ACTS.findall(stops[0].actType) if stops else []
+        return str(acts[0][1]) if acts else None
 
     def dispatch(self, taxi_id: str, reservation_ids: Sequence[str]) -> str | None:
         """Send the taxi through the reservations in order; None, or why SUMO refused."""
@@ -253,18 +359,23 @@ class SumoKernel:
             return str(exc)
         return None
 
-    def advance(self, t_s: float, watch: set[str], riding: dict[str, str]) -> list[PersonEvent]:
-        """`step_to(t_s)`, reporting pickups of the `watch`ed persons and dropoffs.
+    def advance(
+        self, t_s: float, watch: set[str], riding: dict[str, str], *,
+        stop: Callable[[], bool] = lambda: False,
+    ) -> list[StepEvent]:  # fmt: skip
+        """`step_to(t_s)`, reporting pickups of the `watch`ed persons, dropoffs, and
+        taxis that teleport or leave the simulation; `stop()` true ends it early.
 
         A pickup is seen the step a watched person is in a vehicle (it moves from
         `watch` to `riding`, person -> taxi); a dropoff the step a riding person
         arrives (the ride is its last stage). Each event carries the taxi's
         odometer at that step. (Listing the reservations every step instead
-        crashed SUMO 1.28 under its greedyShared dispatcher.)
+        crashed SUMO 1.28 under its greedyShared dispatcher.) A taxi that leaves
+        takes its passengers with it: they leave `riding` with its event.
         """
         sim = libsumo.simulation
-        events: list[PersonEvent] = []
-        while sim.getTime() < t_s - 1e-9:
+        events: list[StepEvent] = []
+        while sim.getTime() < t_s - 1e-9 and not stop():
             libsumo.simulationStep()
             now = sim.getTime()
             self._count()
@@ -273,13 +384,23 @@ class SumoKernel:
                 if taxi:
                     watch.discard(person)
                     riding[person] = taxi
-                    events.append(PersonEvent(now, "pickup", person, taxi, self._odo(taxi)))
+                    events.append(StepEvent(now, "pickup", person, taxi, self._odo(taxi)))
             self._present.update(sim.getDepartedPersonIDList())
             for person in sim.getArrivedPersonIDList():
                 self._present.discard(person)
                 if person in riding:
                     taxi = riding.pop(person)
-                    events.append(PersonEvent(now, "dropoff", person, taxi, self._odo(taxi)))
+                    events.append(StepEvent(now, "dropoff", person, taxi, self._odo(taxi)))
+            for taxi in sim.getStartingTeleportIDList():
+                if taxi in self.fleet:
+                    events.append(StepEvent(now, "teleport", "", taxi, self._odo(taxi)))
+            for taxi in sim.getArrivedIDList():
+                if taxi in self.fleet:
+                    self.fleet.discard(taxi)
+                    events.append(StepEvent(now, "taxi_gone", "", taxi, float("nan")))
+                    for person in [p for p, tx in riding.items() if tx == taxi]:
+                        del riding[person]
+                        self._present.discard(person)
         return events
 
     def _odo(self, taxi_id: str) -> float:

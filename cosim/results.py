@@ -1,0 +1,79 @@
+"""A run's result files, built from its events (and SUMO's person records).
+
+summary.json, requests.csv and epochs.csv come from replaying events.jsonl
+(`cosim.metrics.RunEvents`), whether the run completed, was interrupted or
+its SUMO crashed; each file is written atomically, so a reader sees either
+the previous version or the whole new one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from cosim._io import atomic_path, ensure_output_dir, write_csv_atomic, write_json_atomic
+from cosim.events import EpochDone, read_events
+from cosim.metrics import REQUEST_COLUMNS, Outcome, RunEvents, summarize_run
+from cosim.traffic.outputs import personinfo_rides
+
+EPOCH_COLUMNS = ["t", "n_new", "n_pool", "n_rv_edges", "n_trips", "ilp_s", "total_s",
+                 "objective", "n_assigned", "n_rebalanced", "n_rejected", "n_skipped",
+                 "ilp_status"]  # fmt: skip
+RESULT_FILES = ("summary.json", "requests.csv", "epochs.csv")
+
+
+def epoch_row(e: EpochDone) -> list[Any]:
+    """The row of epochs.csv (blank where SUMO's own dispatcher decided)."""
+    return [e.t] + ["" if v is None else v for v in (
+        e.n_new, e.n_pool, e.n_rv_edges, e.n_trips, e.ilp_s, e.total_s, e.objective,
+        e.n_assigned, e.n_rebalanced)] + [e.n_rejected, e.n_skipped, e.ilp_status]  # fmt: skip
+
+
+def replay(out_dir: Path) -> RunEvents:
+    """The run's events in `out_dir`, replayed (an empty run if there are none)."""
+    path = out_dir / "events.jsonl"
+    return RunEvents.replay(read_events(path)) if path.exists() else RunEvents()
+
+
+def write_results(
+    out_dir: Path, *, status: str, max_wait_s: float, max_delay_s: float, wall_time_s: float,
+    figures: bool = True, extra_faults: dict[str, int] | None = None,
+) -> tuple[RunEvents, dict[str, Any]]:  # fmt: skip
+    """Write summary.json, requests.csv, epochs.csv (and the figures) of the run in
+    `out_dir` that ended with `status`; returns the replayed run and its summary."""
+    run = replay(out_dir)
+    rides = personinfo_rides(out_dir / "sumo" / "personinfo.xml")
+    results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
+                                     max_delay_s=max_delay_s, wall_time_s=wall_time_s,
+                                     rides=rides)  # fmt: skip
+    for kind, n in (extra_faults or {}).items():
+        summary["faults"][kind] = summary["faults"].get(kind, 0) + n
+    write_csv_atomic(out_dir / "requests.csv", REQUEST_COLUMNS, [o.row() for o in results])
+    write_csv_atomic(out_dir / "epochs.csv", EPOCH_COLUMNS, [epoch_row(e) for e in run.epochs])
+    if figures:
+        _figures(out_dir, run, results, max_wait_s=max_wait_s, max_delay_s=max_delay_s)
+    write_json_atomic(out_dir / "summary.json", summary)  # last: it says the run is written
+    return run, summary
+
+
+def _figures(
+    out_dir: Path, run: RunEvents, results: list[Outcome], *, max_wait_s: float,
+    max_delay_s: float,
+) -> None:  # fmt: skip
+    from cosim import plots
+
+    folder = ensure_output_dir(out_dir / "figures")
+    drawings = plots.run_figures(
+        results, run.log, [e.t for e in run.epochs], [e.occupancy for e in run.epochs],
+        max_wait_s=max_wait_s, max_delay_s=max_delay_s,
+    )  # fmt: skip
+    for name, (fig, _) in drawings.items():
+        with atomic_path(folder / name) as tmp:
+            fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
+
+
+def clear_results(out_dir: Path) -> None:
+    """Remove an earlier run's result files from `out_dir`, so that a run that fails
+    early never leaves one that looks finished."""
+    for name in RESULT_FILES:
+        (out_dir / name).unlink(missing_ok=True)

@@ -1,0 +1,158 @@
+"""`cosim run` under supervision: the epoch loop, and libsumo with it, runs in a
+child process; this parent never imports libsumo.
+
+libsumo runs SUMO inside the process that calls it, so a SUMO crash (a
+segmentation fault, or `std::bad_alloc` from a corrupted reservation list)
+ends that process and nothing in it can be caught. The child streams its
+events to events.jsonl as they happen; when it ends, however it ends, the
+parent builds summary.json, requests.csv and epochs.csv from them
+(`cosim.results`). Exit statuses (`RunOutcome.exit_status`): 0 complete;
+3 crashed (the child died by a signal or an uncaught error); 130 or 143
+interrupted by SIGINT or SIGTERM, which the child answers by stopping SUMO
+cleanly at the next simulation step. Bad input found in the child (a
+request file, say) is re-raised here as the same one-line `CosimError`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from cosim._io import ensure_output_dir, write_text_atomic
+from cosim.config import Config, dumps
+from cosim.errors import CosimError
+
+EXIT_CRASHED = 3
+EXIT_SIGNAL_BASE = 128  # interrupted by signal N: 128 + N, as shells report it
+CRASH_LOG = "crash.log"
+_STOP_GRACE_S = 60.0  # how long an interrupted child may take to close SUMO
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    summary: dict[str, Any]
+    exit_status: int
+    message: str  # one line: how the run ended
+
+
+def _child(config: Config, out: str, progress: bool, sumo_options: list[str], conn: Any) -> None:
+    """The supervised process: the epoch loop with libsumo."""
+    stopping = {"signal": 0}
+
+    def stop(signum: int, _frame: FrameType | None) -> None:
+        stopping["signal"] = signum
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        from cosim.simulation import EpochLoop
+
+        loop = EpochLoop(config, out, progress=progress, sumo_options=sumo_options,
+                         stop=lambda: bool(stopping["signal"]))  # fmt: skip
+        status = loop.run()
+        conn.send(("done", status, stopping["signal"]))
+    except CosimError as exc:
+        conn.send(("error", str(exc), 0))
+        sys.exit(2)
+    except BaseException as exc:  # the run is lost either way: say why, then die
+        Path(out, CRASH_LOG).write_text(traceback.format_exc(), encoding="utf-8")
+        conn.send(("crash", f"{type(exc).__name__}: {' '.join(str(exc).split())}", 0))
+        sys.exit(1)
+
+
+def run_supervised(
+    config: Config, out_dir: str | Path, *, progress: bool = True,
+    sumo_options: Sequence[str] = (),
+) -> RunOutcome:  # fmt: skip
+    """One co-simulation in a supervised child; the outputs are written whatever
+    becomes of it (see the module docstring)."""
+    from cosim.results import clear_results, replay, write_results
+
+    started = time.perf_counter()
+    out = ensure_output_dir(out_dir)
+    clear_results(out)
+    (out / CRASH_LOG).unlink(missing_ok=True)
+    write_text_atomic(out / "config.toml", dumps(config))
+    ctx = mp.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_child, name="cosim-sumo",
+                        args=(config, str(out), progress, list(sumo_options), send))  # fmt: skip
+    received: dict[str, int] = {"signal": 0}
+
+    def forward(signum: int, _frame: FrameType | None) -> None:
+        if received["signal"] and child.pid is not None:
+            child.kill()  # asked twice: stop now
+        received["signal"] = signum
+        if signum == signal.SIGTERM and child.pid is not None and child.is_alive():
+            # From a terminal the child has the SIGINT already; a SIGTERM sent to this
+            # process alone must reach it too.
+            child.terminate()
+
+    previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        child.start()
+        send.close()
+        message: tuple[str, str, int] | None = None
+        deadline = None
+        while child.is_alive() or message is None:
+            if receive.poll(0.2):
+                try:
+                    message = receive.recv()
+                except EOFError:  # the child is gone and sent nothing (more)
+                    break
+            if received["signal"] and deadline is None:
+                deadline = time.monotonic() + _STOP_GRACE_S
+            if deadline is not None and time.monotonic() > deadline and child.is_alive():
+                child.kill()
+        child.join()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    code = child.exitcode
+    if message is not None and message[0] == "error":
+        raise CosimError(message[1])
+    ended = replay(out).ended
+    extra_faults = {}
+    if message is not None and message[0] == "done":
+        status = message[1]
+        signum = message[2] or received["signal"]
+    elif ended is not None:  # SUMO died while closing, after the run's last event
+        status, signum = ended.status, received["signal"]
+        extra_faults["sumo_crashed_at_close"] = 1
+    else:
+        status, signum = "crashed", 0
+    run, summary = write_results(
+        out, status=status, max_wait_s=config.dispatch.max_wait_s,
+        max_delay_s=config.dispatch.max_delay_s, wall_time_s=time.perf_counter() - started,
+        figures=status != "crashed", extra_faults=extra_faults,
+    )  # fmt: skip
+    where = f"at {_clock(run.last_t_s)} simulated, phase {run.last_phase or 'setup'}"
+    if status == "complete":
+        return RunOutcome(summary, 0, "complete")
+    if status == "interrupted":
+        name = signal.Signals(signum).name if signum else "a stop request"
+        return RunOutcome(summary, EXIT_SIGNAL_BASE + (signum or signal.SIGINT),
+                          f"interrupted by {name} {where}; partial results in {out}")  # fmt: skip
+    if code is not None and code < 0:
+        why = f"killed by {signal.Signals(-code).name}"
+    elif message is not None and message[0] == "crash":
+        why = f"{message[1]} (traceback in {out / CRASH_LOG})"
+    else:
+        why = f"exit status {code}"
+    line = f"the simulation crashed ({why}) {where}; partial results in {out}"
+    return RunOutcome(summary, EXIT_CRASHED, line)
+
+
+def _clock(t_s: float) -> str:
+    if t_s != t_s:  # nan: nothing was simulated
+        return "the start"
+    t = int(t_s)
+    return f"{t // 3600:02d}:{t // 60 % 60:02d}:{t % 60:02d}"
