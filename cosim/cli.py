@@ -166,9 +166,12 @@ def _report(args: argparse.Namespace) -> int:
     for run in args.runs:
         path = Path(run) / "summary.json"
         try:
-            summaries.append(json.loads(path.read_text()))
+            summary = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
             raise CosimError(f"{path}: not a finished run ({' '.join(str(exc).split())})") from exc
+        if not isinstance(summary, dict) or not {"status", "policy"} <= summary.keys():
+            raise CosimError(f"{path}: not a run summary (no 'status' and 'policy' keys)")
+        summaries.append(summary)
         labels.append(f"{summaries[-1].get('policy')}/{summaries[-1].get('travel_times')}")
     print(_table(summaries, labels))
     out = ensure_output_dir(Path(args.out) if args.out else Path(args.runs[0]))

@@ -183,6 +183,7 @@ _NON_NEGATIVE = {
 }  # fmt: skip
 _FRACTIONS = {("demand", "mod_share"), ("demand", "diffuse_share"), ("demand", "reverse_share")}
 _POSITIVE_FRACTIONS = {("traffic", "speed_smoothing")}  # in (0, 1]
+_REQUIRED_PATHS = {("network", "path"), ("demand", "source")}  # "" would mean the working folder
 MAX_CAPACITY = 5
 
 
@@ -192,13 +193,20 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     if path is not None:
         try:
             with open(path, "rb") as stream:
-                loaded = tomllib.load(stream)
+                data = stream.read()
+            if not data.strip():
+                # A configuration file that says nothing is a cut-off write or the wrong
+                # file, not a request for the defaults (run without -c for those).
+                raise ConfigError(f"{path}: empty file (no settings; omit -c for the defaults)")
+            if b"\x00" in data:
+                raise ConfigError(f"{path}: not a TOML text file (it holds NUL bytes)")
+            loaded = tomllib.loads(data.decode("utf-8"))
         except FileNotFoundError as exc:
             raise ConfigError(f"{path}: no such file") from exc
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+            raise ConfigError(f"{path}: not valid TOML ({' '.join(str(exc).split())})") from exc
         base = Path(path).parent
         for section, values in loaded.items():
             if not isinstance(values, dict):
@@ -273,6 +281,8 @@ def _check_range(section: str, key: str, value: Any, origin: str) -> None:
         raise ConfigError(
             f"{where} must be one of {', '.join(_CHOICES[section, key])}, not {value!r}"
         )
+    if (section, key) in _REQUIRED_PATHS and not value.strip():
+        raise ConfigError(f"{where} must not be empty")
     if (section, key) in _POSITIVE and not value > 0:
         raise ConfigError(f"{where} must be positive, not {value!r}")
     if (section, key) in _NON_NEGATIVE and value < 0:
@@ -288,11 +298,30 @@ def _check_range(section: str, key: str, value: Any, origin: str) -> None:
 
 
 def _check_consistency(config: Config, origin: str) -> None:
-    d = config.demand
+    d, sim, disp = config.demand, config.sim, config.dispatch
     if d.end_s <= d.begin_s:
         raise ConfigError(f"{origin}: demand.end_s must be after demand.begin_s")
     if d.mod_share == 0:
         raise ConfigError(f"{origin}: demand.mod_share must be positive")
+    # The run dispatches at the end of every epoch but the last, so a horizon of one
+    # epoch or less would never dispatch a request.
+    if not sim.duration_s > disp.epoch_s:
+        raise ConfigError(
+            f"{origin}: sim.duration_s ({sim.duration_s:g}) must be longer than one "
+            f"dispatch.epoch_s ({disp.epoch_s:g}), or no epoch is ever dispatched"
+        )
+    if sim.begin_s < config.traffic.warmup_s:
+        raise ConfigError(
+            f"{origin}: sim.begin_s ({sim.begin_s:g}) must be at least traffic.warmup_s "
+            f"({config.traffic.warmup_s:g}): SUMO cannot start the warm-up before time 0"
+        )
+    sim_end = sim.begin_s + sim.duration_s
+    if sim.begin_s >= d.end_s or sim_end <= d.begin_s:
+        raise ConfigError(
+            f"{origin}: the simulated window [sim.begin_s, + sim.duration_s) = "
+            f"[{sim.begin_s:g}, {sim_end:g}) misses the demand window [demand.begin_s, "
+            f"demand.end_s) = [{d.begin_s:g}, {d.end_s:g}): no request would be simulated"
+        )
 
 
 def dumps(config: Config) -> str:

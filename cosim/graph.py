@@ -248,7 +248,8 @@ def _parse_net(path: Path) -> _Parsed:
             elif tag == "location":
                 out.location = dict(elem.attrib)
     if out.root_tag != "net":
-        raise ET.ParseError(f"root element is <{out.root_tag}>, expected <net>")
+        hint = "; import OpenStreetMap files with cosim import-net" if out.root_tag == "osm" else ""
+        raise ET.ParseError(f"root element is <{out.root_tag}>, expected <net>{hint}")
     return out
 
 

@@ -111,6 +111,8 @@ class EpochLoop:
         self.watch: set[str] = set()  # SUMO persons not yet picked up
         self.riding: dict[str, str] = {}  # SUMO person -> taxi
         self.request_of: dict[str, str] = {}  # SUMO person -> request id
+        self.orphans: set[str] = set()  # persons whose reservation a vanished taxi held
+        self.inject: Callable[[SumoKernel, int, float], None] | None = None  # tests' faults
         self._log: EventLog | None = None
 
     # ------------------------------------------------------------------ events
@@ -135,9 +137,15 @@ class EpochLoop:
         started = time.perf_counter()
         sim, disp = cfg.sim, cfg.dispatch
         spec = policy_spec(disp.policy)
-        demand = build_demand(cfg)
-        graph = demand.graph
+        if spec.kl_term:  # settings the network cannot carry fail before any work
+            from cosim.demand.build import load_network, network_file
+            from cosim.partition.pipeline import check_partition_input
+
+            net = network_file(cfg)
+            check_partition_input(cfg, load_network(net), net)
         begin, end = sim.begin_s, sim.begin_s + sim.duration_s
+        demand = build_demand(cfg, window_s=(begin, end))
+        graph = demand.graph
         self.emit(Started(
             begin, begin, end, disp.epoch_s, cfg.fleet.size, cfg.fleet.capacity, disp.policy,
             disp.travel_times, str(demand.net_path), sim.seed,
@@ -210,6 +218,8 @@ class EpochLoop:
                 self._phase(t_end, k, "advance")
                 for ev in kernel.advance(t_end, self.watch, self.riding, stop=self.stop):
                     self._step_event(ev.kind, ev.person, ev.taxi, ev.t_s, ev.odometer_m)
+                if self.inject is not None:  # a test's fault; SUMO shows it from the next step
+                    self.inject(kernel, k, t_end)
                 if self.stop():
                     status = "interrupted"
                     break
@@ -220,9 +230,11 @@ class EpochLoop:
                 sampler.update(t_end, *kernel.link_states())
                 self.truth.set_speeds(sampler.speeds_mps)
                 taxis = kernel.taxis(taxi_ids)
-                if k == 1 and len(taxis) < len(taxi_ids):
-                    present = f"{len(taxis)} of {len(taxi_ids)} taxis present"
-                    self.emit(Fault(t_end, "fleet_lost", detail=present))
+                for taxi in kernel.vanished():
+                    self._step_event("taxi_gone", "", taxi, t_end, math.nan)
+                if k == 1 and len(kernel.fleet) < len(taxi_ids):  # DESIGN.md 4b's fleet check
+                    gone = f"{len(taxi_ids) - len(kernel.fleet)} of {len(taxi_ids)} taxis gone"
+                    self.emit(Fault(t_end, "fleet_lost", detail=gone))
                 # SUMO's own dispatchers: no reservations are read (see SumoKernel.advance).
                 if policy is not None:
                     kernel.new_reservations()
@@ -286,6 +298,8 @@ class EpochLoop:
             self.emit(Fault(t_s, "teleport", vehicle=taxi))
         elif kind == "taxi_gone":
             self.emit(Fault(t_s, "vehicle_lost", vehicle=taxi))
+            for person in [p for p, tx in self.riding.items() if tx == taxi]:
+                del self.riding[person]
             # SUMO removed the customers on board with it (they never arrive).
             for r in self.ledger.in_state(State.ONBOARD):
                 if r.vehicle == taxi:
@@ -332,19 +346,13 @@ class EpochLoop:
 
     def _repair(self, kernel: SumoKernel, taxis: list[Taxi], t_s: float) -> None:
         """Put right what SUMO did to the fleet since the last epoch (DESIGN.md 6)."""
-        present = {tx.id for tx in taxis}
         for r in self.ledger.in_state(State.COMMITTED):
-            if r.vehicle not in present or r.vehicle not in kernel.fleet:
-                # SUMO still holds the reservation for the vanished taxi: touching it would
-                # crash SUMO, so the customer asks again as a new person.
-                old = r.person
-                kernel.remove_person(old)
-                self.watch.discard(old)
-                person = f"{r.id}#{sum(1 for p in self.request_of if self.request_of[p] == r.id)}"
-                kernel.add_person(person, r.origin, r.destination, t_s)
-                self.request_of[person] = r.id
-                self.watch.add(person)
-                self.emit(Released(t_s, r.id, TAXI_LEFT, person))
+            if r.vehicle not in kernel.fleet:
+                # SUMO keeps the reservation, assigned to the vanished taxi. Another taxi
+                # may be sent for it, but the person must never be removed: SUMO 1.28
+                # crashes on that (docs/sumo-notes.md). If it is rejected, it stays.
+                self.orphans.add(r.person)
+                self.emit(Released(t_s, r.id, TAXI_LEFT))
         committed = self.ledger.committed_to()
         for tx in taxis:
             owed = committed.get(tx.id, [])
@@ -371,6 +379,9 @@ class EpochLoop:
             res = sequence + [kernel.reservation_of[p] for p in missing
                               if p in kernel.reservation_of]  # fmt: skip
             reason = self._unsafe(kernel, tx, [(s.edge, s.pos_m) for s in pending])
+            if not dispatch_is_safe(kernel.taxi_state(tx.id), kernel.next_customer_stop(tx.id),
+                                    self._open_persons()):  # fmt: skip
+                reason = IN_PROGRESS
             if reason is not None or not res:
                 continue  # tried again next epoch
             error = kernel.dispatch(tx.id, res)
@@ -390,6 +401,11 @@ class EpochLoop:
         if stop.act == "pickup":
             return state is State.COMMITTED and self.ledger[rid].person == stop.person
         return state in (State.COMMITTED, State.ONBOARD)
+
+    def _open_persons(self) -> set[str]:
+        """SUMO persons with a ride still open (waiting, committed or on board)."""
+        return {r.person for r in self.ledger.in_state(State.WAITING, State.COMMITTED,
+                                                       State.ONBOARD)}  # fmt: skip
 
     def _request(self, r: Record) -> Request:
         return Request(
@@ -450,11 +466,10 @@ class EpochLoop:
         """Send the plans to SUMO; returns how many were held back by a guard."""
         by_id = {tx.id: tx for tx in taxis}
         for rid, reason in result.rejected.items():
-            r = self.ledger[rid]
-            kernel.remove_person(r.person)
-            self.watch.discard(r.person)
+            self._remove(kernel, self.ledger[rid].person)
             self.emit(Rejected(t_s, rid, reason))
         skipped = 0
+        open_now = self._open_persons()
         for vid, plan in result.plans.items():
             if not plan.pickups:
                 continue  # nothing new for this taxi: SUMO keeps its plan
@@ -466,8 +481,6 @@ class EpochLoop:
                 reason = "the taxi is gone"
             else:
                 next_person = kernel.next_customer_stop(vid)
-                open_now = {r.person for r in self.ledger.in_state(
-                    State.WAITING, State.COMMITTED, State.ONBOARD)}  # fmt: skip
                 if not dispatch_is_safe(kernel.taxi_state(vid), next_person, open_now):
                     reason = IN_PROGRESS
                 else:
@@ -497,9 +510,14 @@ class EpochLoop:
         limit = self.config.dispatch.reject_after_s
         for r in self.ledger.in_state(State.WAITING):
             if t_s > r.t_request_s + limit:
-                kernel.remove_person(r.person)
-                self.watch.discard(r.person)
+                self._remove(kernel, r.person)
                 self.emit(Rejected(t_s, r.id, TIMED_OUT))
+
+    def _remove(self, kernel: SumoKernel, person: str) -> None:
+        """A rejected customer leaves SUMO, unless a vanished taxi held its reservation."""
+        self.watch.discard(person)
+        if person not in self.orphans:
+            kernel.remove_person(person)
 
 
 def kernel_time(kernel: SumoKernel, default_s: float) -> float:

@@ -16,8 +16,10 @@ request file, say) is re-raised here as the same one-line `CosimError`.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Sequence
@@ -52,6 +54,11 @@ def _child(config: Config, out: str, progress: bool, sumo_options: list[str], co
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    # tqdm's default lock is a multiprocessing semaphore; a child killed while holding one
+    # makes Python's resource tracker warn at exit. A thread lock serves one process.
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
     try:
         from cosim.simulation import EpochLoop
 
@@ -91,10 +98,10 @@ def run_supervised(
         if received["signal"] and child.pid is not None:
             child.kill()  # asked twice: stop now
         received["signal"] = signum
-        if signum == signal.SIGTERM and child.pid is not None and child.is_alive():
-            # From a terminal the child has the SIGINT already; a SIGTERM sent to this
-            # process alone must reach it too.
-            child.terminate()
+        if child.pid is not None and child.is_alive():
+            # From a terminal the child has the SIGINT already (the process group gets
+            # it); one sent to this process alone must reach it too. Twice is harmless.
+            os.kill(child.pid, signum)
 
     previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

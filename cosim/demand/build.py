@@ -15,8 +15,9 @@ from cosim.config import Config
 from cosim.demand.locations import Cluster, build_clusters, read_locations
 from cosim.demand.requests import ReadReport, Requests, read_requests, write_requests_csv
 from cosim.demand.synthetic import Trips, generate_trips
-from cosim.errors import ConfigError
+from cosim.errors import ConfigError, DemandError, NetworkError
 from cosim.graph import LinkGraph, load_link_graph
+from cosim.network.importer import largest_component
 
 
 @dataclass
@@ -50,14 +51,34 @@ def locations_file(config: Config, net_path: Path) -> Path | None:
     return beside if beside.exists() else None
 
 
-def build_demand(config: Config) -> Demand:
-    """Synthetic trips (and the requests among them, or those of a request file)."""
-    net_path = network_file(config)
+def load_network(net_path: Path) -> LinkGraph:
+    """The link graph of a network to simulate or partition on.
+
+    It must have passenger links, and every link must reach every other (as
+    `cosim import-net` leaves a network): a request between two links with no
+    route could never be served, and the partition's distances would be infinite.
+    """
     graph = load_link_graph(net_path)
+    if graph.n_links < 2:
+        what = "no link" if graph.n_links == 0 else "a single link"
+        raise NetworkError(f"{net_path}: {what} that allows passenger cars (need at least 2)")
+    keep = largest_component(graph)
+    if keep.size < graph.n_links:
+        raise NetworkError(
+            f"{net_path}: not strongly connected (only {keep.size} of {graph.n_links} passenger "
+            "links reach each other); cosim import-net keeps the largest such component"
+        )
+    return graph
+
+
+def build_demand(config: Config, *, window_s: tuple[float, float] | None = None) -> Demand:
+    """Synthetic trips (and the requests among them, or those of a request file). With
+    `window_s` (a run's simulated window), a request file none of whose requests
+    falls in it is an error."""
+    net_path = network_file(config)
+    graph = load_network(net_path)
     locations = locations_file(config, net_path)
     if locations is None:
-        print(f"cosim: note: no locations file beside {net_path}: trip ends are diffuse",
-              file=sys.stderr)  # fmt: skip
         clusters: list[Cluster] = []
     else:
         clusters = build_clusters(graph, read_locations(locations, graph))
@@ -74,6 +95,17 @@ def build_demand(config: Config) -> Demand:
             config.resolve(d.source), graph, begin_s=d.begin_s, end_s=d.end_s,
             snap_max_m=d.snap_max_m, strict=d.strict,
         )  # fmt: skip
+        if window_s is not None and not np.any(
+            (requests.t_s >= window_s[0]) & (requests.t_s < window_s[1])
+        ):
+            raise DemandError(
+                f"{d.source}: none of its {len(requests.ids)} requests falls in the simulated "
+                f"window [{window_s[0]:g}, {window_s[1]:g}) s (sim.begin_s, sim.duration_s)"
+            )
+    if locations is None:
+        # Only once the demand is known to be good: a bad input gets one line on stderr.
+        print(f"cosim: note: no locations file beside {net_path}: trip ends are diffuse",
+              file=sys.stderr)  # fmt: skip
     return Demand(config, net_path, graph, clusters, trips, requests, report)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import io
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -183,34 +184,56 @@ class _Row:
 
 def _csv_rows(path: Path) -> list[_Row]:
     with open(path, newline="", encoding="utf-8-sig") as stream:  # -sig: spreadsheet BOMs
-        reader = csv.reader(stream)
-        header = next(reader, None)
-        if header is None:
-            raise DemandError(f"{path}: empty file")
-        header = [h.strip() for h in header]
-        missing = [c for c in CSV_COLUMNS if c not in header]
-        if missing:
-            raise DemandError(f"{path}: missing column(s) {', '.join(missing)}")
-        col = {name: header.index(name) for name in (*CSV_COLUMNS, "request_id") if name in header}
-        rows: list[_Row] = []
-        for record in reader:
-            line = reader.line_num
-            if not any(v.strip() for v in record):
-                continue
-            if len(record) != len(header):
-                error = f"expected {len(header)} fields, got {len(record)}"
-                rows.append(_Row(line, "", "", "", "", error))
-                continue
-            rid = record[col["request_id"]].strip() if "request_id" in col else ""
-            rows.append(
-                _Row(
-                    line,
-                    rid,
-                    record[col["t_request_s"]],
-                    record[col["origin"]],
-                    record[col["destination"]],
+        text = stream.read()
+    if not text.strip():
+        raise DemandError(f"{path}: empty file")
+    nul = text.find("\x00")
+    if nul != -1:
+        line = text.count("\n", 0, nul) + 1
+        raise DemandError(f"{path}:{line}: NUL byte: not a CSV text file")
+    # With a final line break, a quote left open at the end shows as one in a field.
+    reader = csv.reader(io.StringIO(text if text.endswith("\n") else text + "\n", newline=""))
+    header = [h.strip() for h in next(reader)]
+    missing = [c for c in CSV_COLUMNS if c not in header]
+    if missing:
+        hint = ""
+        if len(header) == 1 and any(sep in header[0] for sep in ";\t|"):
+            hint = " (the header has no commas: the columns must be comma-separated)"
+        raise DemandError(f"{path}: missing column(s) {', '.join(missing)}{hint}")
+    col = {name: header.index(name) for name in (*CSV_COLUMNS, "request_id") if name in header}
+    rows: list[_Row] = []
+    previous = reader.line_num
+    for record in reader:
+        first, line = previous + 1, reader.line_num
+        previous = line
+        if any("\n" in v or "\r" in v for v in record):
+            # No field of ours holds a line break: a quote was left open, and every
+            # row after it was read into one field. Which rows were meant is unknown.
+            if next(reader, None) is None:
+                raise DemandError(
+                    f"{path}:{first}: the file ends inside a quoted field (is it cut off?)"
                 )
+            raise DemandError(
+                f"{path}:{first}: a quoted field runs on to line {line} (an unclosed quote)"
             )
+        if not any(v.strip() for v in record):
+            continue
+        if len(record) != len(header):
+            error = f"expected {len(header)} fields, got {len(record)}"
+            rows.append(_Row(line, "", "", "", "", error))
+            continue
+        rid = record[col["request_id"]].strip() if "request_id" in col else ""
+        rows.append(
+            _Row(
+                line,
+                rid,
+                record[col["t_request_s"]],
+                record[col["origin"]],
+                record[col["destination"]],
+            )
+        )
+    if not rows:
+        raise DemandError(f"{path}: no request rows below the header")
     return rows
 
 
@@ -221,8 +244,12 @@ def _xml_rows(path: Path) -> list[_Row]:
     person: list[_Row] = []  # the open <person>, as a row still missing its ends
     legs = [0]
 
+    root: list[str] = []
+
     def start(tag: str, attrib: dict[str, str]) -> None:
         line = parser.CurrentLineNumber
+        if not root:
+            root.append(tag)
         if tag == "person":
             person[:] = [_Row(line, attrib.get("id", ""), attrib.get("depart", ""), "", "")]
             legs[0] = 0
@@ -256,7 +283,13 @@ def _xml_rows(path: Path) -> list[_Row]:
         with opener(path, "rb") as stream:
             parser.ParseFile(stream)
     except (expat.ExpatError, OSError, EOFError) as exc:
-        raise DemandError(f"{path}: not a readable SUMO request file ({exc})") from exc
+        reason = " ".join(str(exc).split())
+        raise DemandError(f"{path}: not a readable SUMO request file ({reason})") from exc
+    if not rows:
+        raise DemandError(
+            f"{path}: no requests in <{root[0]}> (expected <person> with a <ride> or "
+            "<personTrip>, or <trip>)"
+        )
     return rows
 
 

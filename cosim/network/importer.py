@@ -14,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+from xml.parsers import expat
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
@@ -30,6 +31,10 @@ NET_NAME = "network.net.xml.gz"
 # Removing the minor components can strand a few links whose only way out
 # ran through them, so the component step repeats until nothing changes.
 _MAX_PRUNE_ROUNDS = 5
+# Real road networks keep almost all their links in the component (OSM exports of
+# Ann Arbor and the test town: 98%). Keeping less than this share means the input is
+# broken (one-way tags, missing connections), not that it has a few detached streets.
+MIN_COMPONENT_SHARE = 0.5
 
 
 def input_kind(path: Path) -> str:
@@ -51,6 +56,8 @@ def import_network(
     source = Path(input_path)
     kind = input_kind(source)
     _check_readable(source)
+    if kind == "osm":
+        _check_osm_root(source)
     ensure_output_dir(out_dir)
     with tempfile.TemporaryDirectory(prefix="cosim-net-") as tmp:
         if kind == "osm":
@@ -142,6 +149,13 @@ def finish_network(
             break
     else:
         raise NetworkError(f"{source}: the largest strongly connected component did not settle")
+    if graph.n_links < 2 or graph.n_links < MIN_COMPONENT_SHARE * n_raw_links:
+        raise NetworkError(
+            f"{source}: the largest strongly connected component has only {graph.n_links} of "
+            f"{n_raw_links} passenger links ({graph.n_links / n_raw_links:.0%}; at least "
+            f"{MIN_COMPONENT_SHARE:.0%} and 2 links are needed): check one-way streets and "
+            "connections"
+        )
 
     out = ensure_output_dir(out_dir)
     with atomic_path(out / NET_NAME) as tmp_net:
@@ -203,6 +217,45 @@ def _write_reproducible(src: Path, dst: Path) -> None:
         gzip.GzipFile(filename="", fileobj=raw, mode="wb", mtime=0) as stream,
     ):
         stream.write(text.encode("utf-8"))
+
+
+class _RootFoundError(Exception):
+    """Stops the parse at the first element."""
+
+
+def _check_osm_root(path: Path) -> None:
+    """NetworkError unless the file's first XML element is <osm> (netconvert would only
+    say that it loaded no nodes)."""
+    parser = expat.ParserCreate()
+    root: list[str] = []
+
+    def start(tag: str, attrib: dict[str, str]) -> None:
+        root.append(tag)
+        raise _RootFoundError
+
+    parser.StartElementHandler = start
+    opener = gzip.open if path.name.lower().endswith(".gz") else open
+    try:
+        with opener(path, "rb") as stream:
+            while True:
+                chunk = stream.read(1 << 16)
+                parser.Parse(chunk, not chunk)
+                if not chunk:
+                    break
+    except _RootFoundError:
+        pass
+    except (expat.ExpatError, OSError, EOFError) as exc:
+        raise NetworkError(f"{path}: not a readable OpenStreetMap file ({_one_line(exc)})") from exc
+    if not root:
+        raise NetworkError(f"{path}: not an OpenStreetMap file (no XML element)")
+    if root[0] != "osm":
+        raise NetworkError(
+            f"{path}: not an OpenStreetMap file (root element <{root[0]}>, expected <osm>)"
+        )
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _check_readable(path: Path) -> None:

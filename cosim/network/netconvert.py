@@ -69,7 +69,7 @@ def run_netconvert(args: list[str], *, input_name: str) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if proc.returncode != 0:
         message = first_error(proc.stderr)
-        if "No edges loaded" in message:
+        if "No edges loaded" in message or "No nodes loaded" in message:
             message = f"no drivable passenger roads (netconvert: {message})"
         else:
             message = f"netconvert failed: {message}"

@@ -21,11 +21,11 @@ from cosim._io import (
     write_json_atomic,
 )
 from cosim.config import Config
-from cosim.demand.build import locations_file, network_file
+from cosim.demand.build import load_network, locations_file, network_file
 from cosim.demand.locations import build_clusters, read_locations
 from cosim.demand.synthetic import DIFFUSE, generate_trips
-from cosim.errors import CosimError, NetworkError
-from cosim.graph import LinkGraph, load_link_graph
+from cosim.errors import ConfigError, CosimError, NetworkError
+from cosim.graph import LinkGraph
 from cosim.partition.baselines import fit_baseline
 from cosim.partition.dpgmm import DPGMM
 from cosim.partition.evaluate import centre_links, score_partition
@@ -85,8 +85,12 @@ def run_partition(
 
     seconds: dict[str, float] = {}
     net_path = network or network_file(config)
-    graph = load_link_graph(net_path)
+    graph = load_network(net_path)
     part = config.partition
+    check_partition_input(config, graph, net_path)
+    # Drawn before the progress bar starts, so that a demand that cannot be drawn is one
+    # clear line on stderr (the sample has its own random stream: the order is free).
+    point_links, labels_true = _trip_ends(config, graph)
     cache = cache_dir() / "partition"
     net_key = file_digest(net_path)
     stages = ["shortest paths", "dims sweep", "MDS", "DPGMM", "regions", "comparison"]
@@ -121,7 +125,6 @@ def run_partition(
     bar.update()
 
     t = stage("DPGMM")
-    point_links, labels_true = _trip_ends(config, graph)
     model = DPGMM(
         alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
     ).fit(embedding[point_links])
@@ -197,6 +200,25 @@ def run_partition(
     )
 
 
+def check_partition_input(config: Config, graph: LinkGraph, net_path: Path) -> None:
+    """ConfigError for partition settings the network cannot carry (before any work)."""
+    part = config.partition
+    if graph.n_links <= part.dims:
+        raise ConfigError(
+            f"partition.dims = {part.dims} needs a network of more than {part.dims} links; "
+            f"{net_path} has {graph.n_links}"
+        )
+    least = SWEEP_DIMS[0] + 2  # the sweep embeds in dims < its links - 1
+    if part.sweep_links < least:
+        raise ConfigError(
+            f"partition.sweep_links = {part.sweep_links}: the dims sweep needs at least {least}"
+        )
+    if graph.n_links < least:
+        raise NetworkError(
+            f"{net_path}: {graph.n_links} links are too few to partition (at least {least})"
+        )
+
+
 def _distances(graph: LinkGraph, net_path: Path, net_key: str, cache: Path) -> NDArray[Any]:
     """Symmetrized shortest paths on the eq. 5 graph (cached)."""
     oracle_eq5 = TravelTimeOracle(graph, weighting="capacity")
@@ -244,6 +266,7 @@ def link_regions(
     path = cache / f"{key}.regions.npy"
     if path.exists():
         return np.load(path)
+    check_partition_input(config, graph, net_path)
     bar = tqdm(total=3, desc="regions: shortest paths", unit="stage", disable=not progress)
     distances = _distances(graph, net_path, net_key, cache)
     bar.update()

@@ -308,6 +308,14 @@ class SumoKernel:
             if t in present
         ]
 
+    def vanished(self) -> list[str]:
+        """Taxis of the fleet no longer in SUMO that `advance` did not see arrive (removed
+        through TraCI, say); they leave `fleet`. Taxis still waiting to enter are kept."""
+        here = set(libsumo.vehicle.getIDList()) | set(libsumo.simulation.getPendingVehicles())
+        gone = sorted(self.fleet - here)
+        self.fleet -= set(gone)
+        return gone
+
     def taxi_state(self, taxi_id: str) -> int:
         """SUMO's taxi state: 0 idle, 1 to a pickup, 2 occupied, 3 both."""
         try:

@@ -1,0 +1,96 @@
+"""The call sequences that crashed SUMO 1.28 inside our process, reproduced with the real
+SUMO, and the ones the loop uses instead (docs/sumo-notes.md).
+
+Each scenario runs in a fresh interpreter: a SUMO crash kills the process that hosts
+libsumo, and it must not be this one.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cosim.network.netconvert import sumo_binary
+
+# A taxi carries p0 and holds p1 (dispatched, not picked up); then it leaves SUMO.
+SCENARIO = r"""
+import sys
+import libsumo as ls
+from cosim.traffic.sumo import SumoKernel, taxi_options, taxi_type_xml
+
+net, add, mode = sys.argv[1:4]
+open(add, "w").write(taxi_type_xml(4))
+k = SumoKernel(net, [], extra_options=[*taxi_options("traci", period_s=30.0),
+                                       "--additional-files", add])
+k.start()
+k.add_taxi("taxi0", "A0A1")
+k.add_taxi("taxi1", "C0C1")
+watch, riding = set(), {}
+k.advance(2, watch, riding)
+for p, o, d in (("p0", "A1A2", "B2B1"), ("p1", "B1B2", "C1C0")):
+    ls.person.add(p, o, pos=0.0, depart=3)
+    ls.person.appendDrivingStage(p, d, lines="taxi")
+    watch.add(p)
+k.advance(5, watch, riding)
+k.new_reservations()
+res = k.reservation_of
+assert k.dispatch("taxi0", [res["p0"], res["p1"], res["p0"], res["p1"]]) is None
+while "p0" not in riding:
+    k.advance(ls.simulation.getTime() + 1, watch, riding)
+ls.vehicle.remove("taxi0")  # as a jam teleport past its route's end, or a missed stop, did
+k.advance(ls.simulation.getTime() + 1, watch, riding)
+assert k.vanished() == ["taxi0"] and "taxi0" not in k.fleet
+print("taxi gone", flush=True)
+if mode == "list_all":  # what the loop did before: every reservation, every epoch
+    ls.person.getTaxiReservations(0)
+elif mode == "remove_orphan":  # and a customer it gave up on left SUMO
+    k.remove_person("p1")
+    k.advance(ls.simulation.getTime() + 5, watch, riding)
+elif mode == "ours":  # only new reservations; the orphan goes to another taxi
+    assert k.new_reservations() == []
+    assert k.dispatch("taxi1", [res["p1"], res["p1"]]) is None
+    seen = [e.kind for e in k.advance(ls.simulation.getTime() + 600, watch, riding)]
+    assert seen[:2] == ["pickup", "dropoff"], seen
+    print("orphan served", flush=True)
+k.close()
+print("closed", flush=True)
+"""
+
+
+@pytest.fixture(scope="module")
+def grid3(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 3 x 3 netgenerate grid of 300 m links (three meso segments each)."""
+    net = tmp_path_factory.mktemp("grid3") / "grid3.net.xml"
+    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3",
+                    "--grid.length", "300", "--default.speed", "13.9", "-o", str(net)],
+                   check=True, capture_output=True)  # fmt: skip
+    return net
+
+
+def scenario(net: Path, mode: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-c", SCENARIO, str(net), str(net.with_suffix(".add.xml")), mode],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("mode", ["list_all", "remove_orphan"])
+def test_sumo_dies_on_the_reservations_of_a_vanished_taxi(grid3: Path, mode: str) -> None:
+    """SUMO 1.28's side of the crash: listing every reservation, or removing the
+    person whose reservation the vanished taxi held, kills the process. (If a later
+    SUMO survives this, the notes and the workaround can be revisited.)"""
+    done = scenario(grid3, mode)
+    assert "taxi gone" in done.stdout, done.stderr
+    assert done.returncode == -signal.SIGSEGV or "FatalTraCIError" in done.stderr, (
+        done.returncode, done.stderr[-500:])  # fmt: skip
+    assert "closed" not in done.stdout
+
+
+def test_what_the_loop_does_instead_survives_and_serves_the_orphan(grid3: Path) -> None:
+    done = scenario(grid3, "ours")
+    assert done.returncode == 0, done.stderr[-1000:]
+    assert "orphan served" in done.stdout and "closed" in done.stdout

@@ -1,0 +1,98 @@
+"""`cosim run` as a user runs it, when the run does not end well: the SUMO child killed,
+Ctrl-C, SIGTERM. The parent still writes the outputs, from the streamed events."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.test_cosim import town_config
+
+
+def start_run(small_town: Path, out: Path) -> subprocess.Popen[str]:
+    config = town_config(small_town, **{"sim.duration_s": 1800})
+    path = out.with_suffix(".toml")
+    from cosim.config import dumps
+
+    path.write_text(dumps(config))
+    return subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "-c", str(path),
+                             "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def wait_for_epochs(out: Path, proc: subprocess.Popen[str], n: int = 3) -> None:
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        events = out / "events.jsonl"
+        if events.exists() and events.read_text().count('"event":"epoch"') >= n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    pytest.fail("the run never reached its epochs")
+
+
+def sumo_child(parent: int) -> int:
+    """The spawned child of `parent` that runs the loop (not the resource tracker)."""
+    for task in Path(f"/proc/{parent}/task").iterdir():
+        for pid in (task / "children").read_text().split():
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+            if b"spawn_main" in cmdline:
+                return int(pid)
+    raise AssertionError("no SUMO child")
+
+
+def partial_outputs(out: Path, status: str) -> dict:
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == status
+    with open(out / "requests.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    known = sum('"event":"known"' in line for line in (out / "events.jsonl").open())
+    assert len(rows) == known == summary["requests_total"] > 0
+    assert (summary["requests_served"] + summary["requests_rejected"]
+            + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
+    with open(out / "epochs.csv", newline="") as stream:
+        assert len(list(csv.DictReader(stream))) == summary["epochs"] >= 3
+    assert not list(out.glob(".*.tmp"))  # atomic writes leave no half-written file
+    return summary
+
+
+def test_sumo_child_killed_leaves_a_crashed_summary(small_town: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = start_run(small_town, out)
+    wait_for_epochs(out, proc)
+    os.kill(sumo_child(proc.pid), signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 3
+    lines = stderr.strip().splitlines()
+    assert "Traceback" not in stderr
+    line = lines[-1]  # the progress bar shares stderr
+    assert "crashed" in line and "SIGKILL" in line and "simulated" in line and "phase" in line
+    summary = partial_outputs(out, "crashed")
+    reasons = summary["unfinished_reasons"]
+    assert reasons and all("when SUMO crashed" in r for r in reasons)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_run_stops_sumo_and_says_so(
+    small_town: Path, tmp_path: Path, signum: signal.Signals
+) -> None:
+    out = tmp_path / "run"
+    proc = start_run(small_town, out)
+    wait_for_epochs(out, proc)
+    proc.send_signal(signum)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum
+    assert "Traceback" not in stderr
+    assert f"interrupted by {signum.name}" in stderr.strip().splitlines()[-1]
+    partial_outputs(out, "interrupted")
+    events = (out / "events.jsonl").read_text().splitlines()
+    assert json.loads(events[-1])["phase"] == "close"  # the child closed SUMO itself
+    assert (out / "sumo" / "tripinfo.xml").read_text().rstrip().endswith("</tripinfos>")
