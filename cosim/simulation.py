@@ -137,14 +137,15 @@ class EpochLoop:
         started = time.perf_counter()
         sim, disp = cfg.sim, cfg.dispatch
         spec = policy_spec(disp.policy)
-        if spec.kl_term:  # settings the network cannot carry fail before any work
-            from cosim.demand.build import load_network, network_file
+        begin, end = sim.begin_s, sim.begin_s + sim.duration_s
+        check = None
+        if spec.kl_term:  # partition settings the network cannot carry fail before any work
             from cosim.partition.pipeline import check_partition_input
 
-            net = network_file(cfg)
-            check_partition_input(cfg, load_network(net), net)
-        begin, end = sim.begin_s, sim.begin_s + sim.duration_s
-        demand = build_demand(cfg, window_s=(begin, end))
+            def check(graph: Any, path: Path) -> None:
+                check_partition_input(cfg, graph, path)
+
+        demand = build_demand(cfg, window_s=(begin, end), check_network=check)
         graph = demand.graph
         self.emit(Started(
             begin, begin, end, disp.epoch_s, cfg.fleet.size, cfg.fleet.capacity, disp.policy,

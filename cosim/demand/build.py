@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,12 +72,18 @@ def load_network(net_path: Path) -> LinkGraph:
     return graph
 
 
-def build_demand(config: Config, *, window_s: tuple[float, float] | None = None) -> Demand:
+def build_demand(
+    config: Config, *, window_s: tuple[float, float] | None = None,
+    check_network: Callable[[LinkGraph, Path], None] | None = None,
+) -> Demand:  # fmt: skip
     """Synthetic trips (and the requests among them, or those of a request file). With
     `window_s` (a run's simulated window), a request file none of whose requests
-    falls in it is an error."""
+    falls in it is an error; `check_network(graph, path)` may refuse the network
+    before any work is done."""
     net_path = network_file(config)
     graph = load_network(net_path)
+    if check_network is not None:
+        check_network(graph, net_path)
     locations = locations_file(config, net_path)
     if locations is None:
         clusters: list[Cluster] = []
