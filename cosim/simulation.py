@@ -272,6 +272,11 @@ class EpochLoop:
             self.emit(Ended(t_now, status, time.perf_counter() - started,
                             kernel.stats.teleports))  # fmt: skip
             self._phase(t_now, n_epochs, "close")
+            # Customers still waiting leave SUMO before it closes: its clean-up crashed on
+            # some of them otherwise (docs/sumo-notes.md). Their fate is already written.
+            for r in self.ledger.in_state(State.WAITING, State.COMMITTED, State.FUTURE):
+                if r.person not in self.orphans:
+                    kernel.remove_person(r.person)
         return status
 
     # ------------------------------------------------------------ phases

@@ -15,6 +15,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,12 +28,17 @@ def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
     args = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out)]
     for s in sets:
         args += ["--set", s]
+    started = time.perf_counter()
     done = subprocess.run(args, capture_output=True, text=True, check=False)
+    process_s = time.perf_counter() - started
     if done.returncode != 0:
         raise SystemExit(f"{label}: cosim run failed ({done.returncode}): {done.stderr[-500:]}")
     summary = json.loads((out / "summary.json").read_text())
     line = {"run": label, "policy": summary["policy"]} | {k: summary.get(k) for k in KEYS}
     line["real_time_factor"] = round(summary["sim_time_s"] / summary["wall_time_s"], 2)
+    # The whole command, interpreter start-up and the supervised child included.
+    line["process_wall_s"] = round(process_s, 2)
+    line["process_real_time_factor"] = round(summary["sim_time_s"] / process_s, 2)
     return line
 
 
@@ -40,12 +46,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--peer-duration-s", type=float, default=600.0)
     parser.add_argument("--skip-default", action="store_true", help="only the short runs")
+    parser.add_argument("--skip-peer", action="store_true",
+                        help="only the default run (no SUMO dispatcher, which is slow)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-cosim-") as tmp:
         base = Path(tmp)
         if not args.skip_default:
             line = run("default", base / "default", []) | {"target_wall_s": 300}
             print(json.dumps(line), flush=True)
+        if args.skip_peer:
+            return
         short = [f"sim.duration_s={args.peer_duration_s}"]
         ours = run("ours_short", base / "ours", short)
         print(json.dumps(ours), flush=True)
