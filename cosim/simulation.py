@@ -112,6 +112,7 @@ class EpochLoop:
         self.riding: dict[str, str] = {}  # SUMO person -> taxi
         self.request_of: dict[str, str] = {}  # SUMO person -> request id
         self.orphans: set[str] = set()  # persons whose reservation a vanished taxi held
+        self._reported: set[tuple[str, str, str]] = set()  # repair faults already counted
         self.inject: Callable[[SumoKernel, int, float], None] | None = None  # tests' faults
         self._log: EventLog | None = None
 
@@ -379,11 +380,12 @@ class EpochLoop:
             if not missing and not behind:
                 continue
             why = "stop_missed" if behind else "stop_dropped"
-            self.emit(Fault(t_s, why, vehicle=tx.id,
-                            request=self.request_of.get(pending[0].person, "") if behind
-                            else self.request_of.get(missing[0], "")))  # fmt: skip
-            res = sequence + [kernel.reservation_of[p] for p in missing
-                              if p in kernel.reservation_of]  # fmt: skip
+            person = pending[0].person if behind else missing[0]
+            if (why, tx.id, person) not in self._reported:  # once, however long it lasts
+                self._reported.add((why, tx.id, person))
+                self.emit(Fault(t_s, why, vehicle=tx.id, request=self.request_of.get(person, "")))
+            missing = [p for p in missing if p in kernel.reservation_of]
+            res = sequence + [kernel.reservation_of[p] for p in missing]
             reason = self._unsafe(kernel, tx, [(s.edge, s.pos_m) for s in pending])
             if not dispatch_is_safe(kernel.taxi_state(tx.id), kernel.next_customer_stop(tx.id),
                                     self._open_persons()):  # fmt: skip
@@ -392,7 +394,9 @@ class EpochLoop:
                 continue  # tried again next epoch
             error = kernel.dispatch(tx.id, res)
             if error is not None:
-                self.emit(Fault(t_s, "dispatch_refused", vehicle=tx.id, detail=error))
+                if ("dispatch_refused", tx.id, error) not in self._reported:
+                    self._reported.add(("dispatch_refused", tx.id, error))
+                    self.emit(Fault(t_s, "dispatch_refused", vehicle=tx.id, detail=error))
                 continue
             persons = [s.person for s in pending] + missing
             self.emit(Dispatched(t_s, tx.id, [self.request_of.get(p, p) for p in persons], [],
