@@ -267,4 +267,10 @@ def summarize_run(
     summary["simulated_to_s"] = round(run.last_t_s - begin, 2) if s else None
     summary["teleports"] = run.ended.teleports if run.ended else None
     summary["faults"] = dict(sorted(run.faults.items()))
+    # Served rides SUMO's person records lack (SUMO died before writing them): their
+    # times are the events', a step or two later than SUMO's own.
+    summary["rides_timed_by_events"] = sum(
+        1 for r in run.ledger.records.values()
+        if r.state is State.SERVED and rides is not None and r.person not in rides
+    )
     return results, summary

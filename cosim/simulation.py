@@ -366,16 +366,19 @@ class EpochLoop:
             if not owed and not tx.persons:
                 continue
             pending = [s for s in kernel.stops(tx.id) if s.act and self._owed(s)]
-            sequence = [s.reservation for s in pending]
             have_pickup = {s.person for s in pending if s.act == "pickup"}
             have_dropoff = {s.person for s in pending if s.act == "dropOff"}
             missing = []
-            for r in owed:  # committed but SUMO lost the stop: ride it at the end
+            for r in owed:  # committed but SUMO lost the pickup: the whole ride at the end
                 if r.person not in have_pickup:
                     missing += [r.person, r.person]
+            lost_pickup = set(missing)
             for p in tx.persons:
                 if p in self.request_of and p not in have_dropoff:
                     missing.append(p)
+            # A dropoff kept without its pickup would name the customer three times.
+            pending = [s for s in pending if s.person not in lost_pickup]
+            sequence = [s.reservation for s in pending]
             behind = bool(pending) and kernel.stop_is_behind(tx.id, pending[0])
             if not missing and not behind:
                 continue
