@@ -38,10 +38,12 @@ def replay(out_dir: Path) -> RunEvents:
 def write_results(
     out_dir: Path, *, status: str, max_wait_s: float, max_delay_s: float, wall_time_s: float,
     figures: bool = True, extra_faults: dict[str, int] | None = None,
+    run: RunEvents | None = None,
 ) -> tuple[RunEvents, dict[str, Any]]:  # fmt: skip
     """Write summary.json, requests.csv, epochs.csv (and the figures) of the run in
-    `out_dir` that ended with `status`; returns the replayed run and its summary."""
-    run = replay(out_dir)
+    `out_dir` that ended with `status` (`run`: its events, if already replayed);
+    returns the replayed run and its summary."""
+    run = replay(out_dir) if run is None else run
     rides = personinfo_rides(out_dir / "sumo" / "personinfo.xml")
     results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
                                      max_delay_s=max_delay_s, wall_time_s=wall_time_s,

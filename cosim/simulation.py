@@ -204,7 +204,7 @@ class EpochLoop:
             for taxi, link in zip(taxi_ids, starts, strict=True):
                 kernel.add_taxi(taxi, ids[int(link)])
             self.emit(Fleet(begin, len(taxi_ids)))
-            pending = [r for r in self.ledger.in_state(State.FUTURE)]
+            pending = self.ledger.in_state(State.FUTURE)
             next_person = 0
             for k in range(1, n_epochs + 1):
                 if self.stop():

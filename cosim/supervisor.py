@@ -126,7 +126,8 @@ def run_supervised(
     code = child.exitcode
     if message is not None and message[0] == "error":
         raise CosimError(message[1])
-    ended = replay(out).ended
+    run = replay(out)
+    ended = run.ended
     extra_faults = {}
     if message is not None and message[0] == "done":
         status = message[1]
@@ -139,7 +140,7 @@ def run_supervised(
     run, summary = write_results(
         out, status=status, max_wait_s=config.dispatch.max_wait_s,
         max_delay_s=config.dispatch.max_delay_s, wall_time_s=time.perf_counter() - started,
-        figures=status != "crashed", extra_faults=extra_faults,
+        figures=status != "crashed", extra_faults=extra_faults, run=run,
     )  # fmt: skip
     where = f"at {_clock(run.last_t_s)} simulated, phase {run.last_phase or 'setup'}"
     if status == "complete":
