@@ -70,6 +70,7 @@ class TrafficConfig:
 class FleetConfig:
     size: int = 900
     capacity: int = 4
+    speed_dev: float = 0.1  # SUMO's speedDev for the taxis (its default); 0 = all drive alike
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,9 @@ class PartitionConfig:
 class SimConfig:
     begin_s: float = HOUR_17_S + 900.0  # 17:15, after the background warm-up
     duration_s: float = 1800.0
+    # After the request window, the run goes on without new requests until every
+    # accepted request is delivered, for at most this long.
+    drain_s: float = 1800.0
     seed: int = 0
 
 
@@ -176,7 +180,7 @@ _POSITIVE = {
 }  # fmt: skip
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("traffic", "teleport_after_s"),
-    ("dispatch", "w_r"),
+    ("dispatch", "w_r"), ("sim", "drain_s"), ("fleet", "speed_dev"),
     ("dispatch", "max_vehicles_per_request"), ("dispatch", "ilp_gap"),
     ("demand", "od_slice_s"), ("demand", "od_smoothing"), ("demand", "begin_s"), ("sim", "begin_s"),
     ("demand", "seed"), ("demand", "training_seed"), ("partition", "seed"), ("sim", "seed"),

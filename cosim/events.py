@@ -39,6 +39,7 @@ class Started(Event):
     travel_times: str
     network: str
     seed: int
+    drain_s: float = 0.0  # at most this long after end_s without new requests
 
 
 @dataclass(frozen=True)

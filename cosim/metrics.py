@@ -213,12 +213,15 @@ _WHEN = {"complete": "by the end of the run", "interrupted": "when the run was i
 
 def outcomes(
     ledger: Ledger, *, status: str = "complete",
-    rides: Mapping[str, tuple[float, float, str]] | None = None,
+    rides: Mapping[str, tuple[float, float, str]] | None = None, drained: bool = False,
 ) -> list[Outcome]:  # fmt: skip
     """Each request's outcome, in request order. `rides` (SUMO person -> boarding,
     alighting, vehicle: SUMO's own record) replace the times the events saw for
-    the rides SUMO finished; `status` words the reasons of unfinished ones."""
+    the rides SUMO finished; `status` (and `drained`: the run had a drain) words
+    the reasons of unfinished ones."""
     when = _WHEN.get(status, "by the end of the run")
+    if status == "complete" and drained:
+        when = "by the end of the drain (sim.drain_s)"
     out = []
     for r in sorted(ledger.records.values(), key=lambda r: (r.t_request_s, r.id)):
         pickup, dropoff, vehicle = r.t_pickup_s, r.t_dropoff_s, r.vehicle
@@ -250,8 +253,9 @@ def summarize_run(
     """The outcomes and summary.json of a replayed run ended with `status`."""
     if status not in STATUSES_OF_RUN:
         raise ValueError(f"unknown run status {status!r}")
-    results = outcomes(run.ledger, status=status, rides=rides)
     s = run.started
+    results = outcomes(run.ledger, status=status, rides=rides,
+                       drained=bool(s and s.drain_s > 0))  # fmt: skip
     decided = [e for e in run.epochs if e.total_s is not None]
     begin = s.begin_s if s else math.nan
     summary = summarize(
@@ -259,12 +263,14 @@ def summarize_run(
         dispatch_times_s=[float(e.total_s) for e in decided if e.total_s is not None],
         customers_per_vehicle=[e.occupancy for e in run.epochs],
         fleet_size=s.fleet_size if s else 0, epochs=len(run.epochs),
-        sim_time_s=(s.end_s - s.begin_s) if s else 0.0, wall_time_s=wall_time_s,
+        sim_time_s=round(run.last_t_s - s.begin_s, 2) if s else 0.0, wall_time_s=wall_time_s,
         policy=s.policy if s else "", travel_times=s.travel_times if s else "",
         network=s.network if s else "", seed=s.seed if s else 0,
     )  # fmt: skip
     summary["status"] = status
     summary["simulated_to_s"] = round(run.last_t_s - begin, 2) if s else None
+    # How long the run went on after its request window to decide what was open.
+    summary["drain_simulated_s"] = round(max(run.last_t_s - s.end_s, 0.0), 2) if s else None
     summary["teleports"] = run.ended.teleports if run.ended else None
     summary["faults"] = dict(sorted(run.faults.items()))
     # Served rides SUMO's person records lack (SUMO died before writing them): their

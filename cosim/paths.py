@@ -63,6 +63,7 @@ class TravelTimeOracle:
             (np.zeros(graph.n_arcs), graph.tails[self._to_reverse], reverse_indptr), shape=(n, n)
         )
         self.speeds_mps: FloatArray = graph.speed_limit_mps
+        self.link_time_s: FloatArray = graph.link_time_s(meso=meso)  # what the weights hold
         self.set_speeds(speeds_mps)
 
     @property
@@ -72,13 +73,26 @@ class TravelTimeOracle:
     def set_speeds(self, speeds_mps: ArrayLike | None) -> None:
         """Use `speeds_mps` (one per link, m/s; None = speed limits) from now on."""
         speeds = None if speeds_mps is None else np.asarray(speeds_mps, dtype=np.float64)
+        self.speeds_mps = self.graph.speed_limit_mps if speeds is None else speeds.copy()
         if self.weighting == "travel_time":
-            weights = self.graph.travel_time_weights(speeds, meso=self.meso)
-        else:
-            weights = self.graph.capacity_weights(speeds)
+            self.set_link_times(self.graph.link_time_s(speeds, meso=self.meso))
+            return
+        self._set_weights(self.graph.capacity_weights(speeds))
+
+    def set_link_times(self, link_time_s: ArrayLike) -> None:
+        """Use these link traversal times (one per link, s) from now on; travel-time
+        weighting only. `speeds_mps` then keeps the last speeds set, if any."""
+        if self.weighting != "travel_time":
+            raise ValueError("link times need the travel_time weighting")
+        times = np.asarray(link_time_s, dtype=np.float64)
+        if times.shape != (self.n_links,) or not np.all(times >= 0) or np.isinf(times).any():
+            raise ValueError(f"expected {self.n_links} finite non-negative link times")
+        self.link_time_s = times.copy()
+        self._set_weights(times[self.graph.indices])
+
+    def _set_weights(self, weights: FloatArray) -> None:
         self._forward.data[:] = weights
         self._reverse.data[:] = weights[self._to_reverse]
-        self.speeds_mps = self.graph.speed_limit_mps if speeds is None else speeds.copy()
 
     def from_links(self, sources: ArrayLike, *, limit_s: float = np.inf) -> FloatArray:
         """(len(sources), n_links) costs from each source to every link.

@@ -77,9 +77,17 @@ from cosim.paths import TravelTimeOracle
 from cosim.traffic.background import routed_background
 from cosim.traffic.speeds import SpeedSampler
 from cosim.traffic.sumo import SumoKernel, Taxi, fleet_run_options
+from cosim.traffic.traversals import (
+    TRAVERSALS_FILE,
+    TraversalRecorder,
+    Traversals,
+    append_traversals,
+    queue_aware_link_times,
+)
 
 PHASES = ("persons", "advance", "read", "repair", "oracle", "snapshot", "policy", "apply",
           "emit")  # fmt: skip
+LINK_TIME_WINDOW_S = 60.0  # exits this recent set the live link times (docs/method.md)
 TIMED_OUT = "waited dispatch.reject_after_s without a pickup"
 SAME_LINK = "origin and destination are the same link"
 LOST_ON_BOARD = "its taxi left the simulation with the customer on board"
@@ -150,7 +158,7 @@ class EpochLoop:
         graph = demand.graph
         self.emit(Started(
             begin, begin, end, disp.epoch_s, cfg.fleet.size, cfg.fleet.capacity, disp.policy,
-            disp.travel_times, str(demand.net_path), sim.seed,
+            disp.travel_times, str(demand.net_path), sim.seed, sim.drain_s,
         ))  # fmt: skip
         req = demand.requests
         order = sorted(
@@ -174,18 +182,25 @@ class EpochLoop:
         policy = None if spec.builtin else self._policy(demand, spec)
         options = fleet_run_options(
             ensure_output_dir(self.out / "sumo"), dispatcher=spec.sumo_algorithm,
-            period_s=disp.epoch_s, capacity=cfg.fleet.capacity,
+            period_s=disp.epoch_s, capacity=cfg.fleet.capacity, speed_dev=cfg.fleet.speed_dev,
             extra=["--time-to-teleport", repr(cfg.traffic.teleport_after_s or -1.0),
                    *self.sumo_options],
         )  # fmt: skip
         kernel = SumoKernel(
             demand.net_path, ids, route_files=[routes], begin_s=begin - cfg.traffic.warmup_s,
-            end_s=end + 1, scale=cfg.traffic.background_scale, seed=sim.seed,
+            end_s=end + sim.drain_s + 1, scale=cfg.traffic.background_scale, seed=sim.seed,
             extra_options=options,
         )  # fmt: skip
         sampler = SpeedSampler(graph.speed_limit_mps, smoothing=cfg.traffic.speed_smoothing)
         taxi_ids = [f"taxi{i}" for i in range(cfg.fleet.size)]
-        n_epochs = math.ceil(sim.duration_s / disp.epoch_s - 1e-9)
+        self.taxi_ids = taxi_ids
+        self.recorder = TraversalRecorder(self.link_index, {t: i for i, t in enumerate(taxi_ids)})
+        kernel.recorder = self.recorder
+        self._recent = Traversals.empty()  # exits within the link-time window
+        self.window_s = max(LINK_TIME_WINDOW_S, 2 * disp.epoch_s)
+        # Epochs run to the end of the request window, then on through the drain while
+        # any accepted request is still open.
+        last_end = end + sim.drain_s
         status = "complete"
         with (
             kernel,
@@ -196,7 +211,7 @@ class EpochLoop:
             while t < begin and not self.stop():  # warm-up: background traffic alone
                 t = min(t + cfg.traffic.speed_sample_s, begin)
                 kernel.step_to(t)
-                sampler.update(t, *kernel.link_states())
+                self._read_links(kernel, sampler, t)
             if self.plan_oracle is not self.truth:  # static: the warm-up's speeds, held fixed
                 self.plan_oracle.set_speeds(sampler.speeds_mps)
             rng = np.random.default_rng(sim.seed)
@@ -206,11 +221,14 @@ class EpochLoop:
             self.emit(Fleet(begin, len(taxi_ids)))
             pending = self.ledger.in_state(State.FUTURE)
             next_person = 0
-            for k in range(1, n_epochs + 1):
+            k, t_end = 0, begin
+            while True:
+                k += 1
                 if self.stop():
                     status = "interrupted"
                     break
-                t_end = min(begin + k * disp.epoch_s, end)
+                # The request window's last epoch ends at its end; the drain's follow.
+                t_end = min(t_end + disp.epoch_s, end if t_end < end else last_end)
                 self._phase(t_end, k, "persons")
                 while next_person < len(pending) and pending[next_person].t_request_s < t_end:
                     r = pending[next_person]
@@ -225,12 +243,14 @@ class EpochLoop:
                 if self.stop():
                     status = "interrupted"
                     break
-                bar.update(t_end - bar.n - begin)
-                if k == n_epochs:
+                if t_end > end and bar.total < last_end - begin:  # the drain shows as it goes
+                    bar.total = last_end - begin
+                    bar.set_description(f"drain {disp.policy}")
+                bar.update(t_end - begin - bar.n)
+                if t_end >= last_end or (t_end >= end and not self._open_requests()):
                     break
                 self._phase(t_end, k, "read")
-                sampler.update(t_end, *kernel.link_states())
-                self.truth.set_speeds(sampler.speeds_mps)
+                self._read_links(kernel, sampler, t_end)
                 taxis = kernel.taxis(taxi_ids)
                 for taxi in kernel.vanished():
                     self._step_event("taxi_gone", "", taxi, t_end, math.nan)
@@ -272,7 +292,7 @@ class EpochLoop:
             # Said before SUMO closes: what the run simulated is all in the events by now.
             self.emit(Ended(t_now, status, time.perf_counter() - started,
                             kernel.stats.teleports))  # fmt: skip
-            self._phase(t_now, n_epochs, "close")
+            self._phase(t_now, k, "close")
             # Customers still waiting leave SUMO before it closes: its clean-up crashed on
             # some of them otherwise (docs/sumo-notes.md). Their fate is already written.
             for r in self.ledger.in_state(State.WAITING, State.COMMITTED, State.FUTURE):
@@ -281,6 +301,21 @@ class EpochLoop:
         return status
 
     # ------------------------------------------------------------ phases
+    def _read_links(self, kernel: SumoKernel, sampler: SpeedSampler, t_s: float) -> None:
+        """SUMO's link speeds and the traversals since the last reading (written to
+        traversals.csv.gz); the live link times follow from both (`cosim.traffic.traversals`)."""
+        sampler.update(t_s, *kernel.link_states())
+        chunk = self.recorder.take()
+        append_traversals(self.out / TRAVERSALS_FILE, chunk, self.truth.graph.link_ids,
+                          self.taxi_ids)  # fmt: skip
+        old = self._recent
+        self._recent = Traversals.concat([old.where(old.t_out_s > t_s - self.window_s), chunk])
+        graph = self.truth.graph
+        reading_s = graph.link_time_s(sampler.last_reading_mps, meso=True)
+        self.truth.set_link_times(queue_aware_link_times(
+            t_s, reading_s, self._recent, self.recorder.on_links(), window_s=self.window_s
+        ))  # fmt: skip
+
     def _policy(self, demand: Any, spec: PolicySpec) -> Any:
         from cosim.demand.od import training_q
         from cosim.dispatch.policies import make_policy
@@ -329,9 +364,8 @@ class EpochLoop:
         origins = [self.link_index[r.origin] for r in new]
         truth = self.truth.from_links(origins)
         plan = truth if self.plan_oracle is self.truth else self.plan_oracle.from_links(origins)
-        graph = self.truth.graph
-        truth_link = graph.link_time_s(self.truth.speeds_mps, meso=True)
-        plan_link = graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
+        truth_link = self.truth.link_time_s
+        plan_link = self.plan_oracle.link_time_s
         joined = sum(r.state is State.FUTURE for r in new)
         for i, r in enumerate(new):
             o, d = origins[i], self.link_index[r.destination]
@@ -415,6 +449,11 @@ class EpochLoop:
             return state is State.COMMITTED and self.ledger[rid].person == stop.person
         return state in (State.COMMITTED, State.ONBOARD)
 
+    def _open_requests(self) -> bool:
+        """Whether any request is still undecided (not served and not rejected)."""
+        return bool(self.ledger.in_state(State.FUTURE, State.WAITING, State.COMMITTED,
+                                         State.ONBOARD))  # fmt: skip
+
     def _open_persons(self) -> set[str]:
         """SUMO persons with a ride still open (waiting, committed or on board)."""
         return {r.person for r in self.ledger.in_state(State.WAITING, State.COMMITTED,
@@ -433,7 +472,7 @@ class EpochLoop:
 
     def _snapshot(self, taxis: list[Taxi], t_s: float) -> Snapshot:
         graph = self.plan_oracle.graph
-        link_time = graph.link_time_s(self.plan_oracle.speeds_mps, meso=True)
+        link_time = self.plan_oracle.link_time_s
         committed = self.ledger.committed_to()
         vehicles = []
         for tx in taxis:

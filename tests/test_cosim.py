@@ -139,14 +139,63 @@ def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path
 
 
 def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: Path) -> None:
-    summary = run_supervised(town_config(small_town, **{"sim.duration_s": 150}), tmp_path,
-                             progress=False).summary  # fmt: skip
+    summary = run_supervised(
+        town_config(small_town, **{"sim.duration_s": 150, "sim.drain_s": 0}), tmp_path,
+        progress=False,
+    ).summary  # fmt: skip
     assert summary["status"] == "complete"
     assert summary["requests_unfinished"] > 0
     assert (summary["requests_served"] + summary["requests_rejected"]
             + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
     reasons = {r["status"] for r in read_requests(tmp_path)}
     assert "unfinished" in reasons
+    assert summary["sim_time_s"] == 150 and summary["drain_simulated_s"] == 0
+
+
+def test_the_drain_decides_every_request(small_town: Path, tmp_path: Path) -> None:
+    """After the request window no request is added, and the run goes on only while one
+    is open: every request ends served or rejected, or unfinished for the drain's limit."""
+    drain_s = 1200.0
+    config = town_config(small_town, **{"sim.duration_s": 150, "sim.drain_s": drain_s})
+    summary = run_supervised(config, tmp_path, progress=False).summary
+    assert summary["status"] == "complete"
+    end = config.sim.begin_s + config.sim.duration_s
+    rows = read_requests(tmp_path)
+    assert rows and all(float(r["t_request"]) < end for r in rows)
+    assert summary["requests_unfinished"] == 0 or set(summary["unfinished_reasons"]) <= {
+        "on board by the end of the drain (sim.drain_s)",
+        "not picked up by the end of the drain (sim.drain_s)",
+    }
+    assert 0 < summary["drain_simulated_s"] <= drain_s
+    assert summary["sim_time_s"] == 150 + summary["drain_simulated_s"]
+    with open(tmp_path / "epochs.csv", newline="") as stream:
+        epochs = list(csv.DictReader(stream))
+    after = [e for e in epochs if float(e["t"]) > end]
+    assert after and all(int(e["n_new"]) == 0 for e in after)
+    if summary["requests_unfinished"] == 0:  # it stopped at the end of the epoch deciding the last
+        events = [json.loads(line) for line in (tmp_path / "events.jsonl").open()]
+        last = max(e["t"] for e in events if e["event"] in ("dropoff", "reject"))
+        stopped = config.sim.begin_s + summary["simulated_to_s"]
+        assert 0 <= stopped - last <= config.dispatch.epoch_s
+
+
+def taxi_speed_factors(run: Path) -> list[float]:
+    root = ET.parse(run / "sumo" / "tripinfo.xml").getroot()
+    return [float(t.get("speedFactor")) for t in root.iter("tripinfo")
+            if t.get("vType") == "cosim_taxi"]  # fmt: skip
+
+
+def test_fleet_speed_dev_sets_the_taxis_speed_factors(
+    small_town: Path, reactive_run: Path, tmp_path: Path
+) -> None:
+    """SUMO draws each taxi's speed factor with fleet.speed_dev: its default spreads them,
+    0 makes every taxi drive at the limit."""
+    assert len(set(taxi_speed_factors(reactive_run))) > 1
+    config = town_config(small_town, **{"sim.duration_s": 150, "sim.drain_s": 0,
+                                        "fleet.speed_dev": 0})  # fmt: skip
+    assert run_supervised(config, tmp_path, progress=False).exit_status == 0
+    factors = taxi_speed_factors(tmp_path)
+    assert len(factors) == config.fleet.size and set(factors) == {1.0}
 
 
 def test_dispatch_guard() -> None:
@@ -192,7 +241,7 @@ def test_dynamic_plans_see_a_slowed_link_and_static_ones_do_not(
         f'<additional><variableSpeedSign id="slow" lanes="{lanes}">'
         '<step time="61500" speed="1.5"/></variableSpeedSign></additional>'
     )
-    speeds = {}
+    times = {}
     for mode in ("dynamic", "static"):
         # In this process, not supervised: the test reads the loop's oracle afterwards.
         sim = EpochLoop(
@@ -200,10 +249,10 @@ def test_dynamic_plans_see_a_slowed_link_and_static_ones_do_not(
             tmp_path / mode, progress=False, sumo_options=["--additional-files", str(vss)],
         )  # fmt: skip
         assert sim.run() == "complete"
-        speeds[mode] = float(sim.plan_oracle.speeds_mps[busiest])
-    limit = float(graph.speed_limit_mps[busiest])
-    assert speeds["dynamic"] < 0.5 * limit
-    assert speeds["static"] > 0.8 * limit  # held at the warm-up's speeds, from before the sign
+        times[mode] = float(sim.plan_oracle.link_time_s[busiest])
+    free_s = float(graph.link_time_s(meso=True)[busiest])
+    assert times["dynamic"] > 2 * free_s
+    assert times["static"] < 1.25 * free_s  # held at the warm-up's speeds, from before the sign
 
 
 def test_report_compares_runs_and_rejects_unfinished_folders(

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from cosim.errors import CosimError
 from cosim.graph import MESO_SEGMENT_M
 from cosim.network.netconvert import sumo_binary
+from cosim.traffic.traversals import TraversalRecorder
 
 MESO_OPTIONS = [
     "--mesosim", "true",
@@ -52,11 +53,13 @@ TAXI_TYPE = "cosim_taxi"
 _STOP_ACTS = re.compile(r"(pickup|dropOff) (\S+) \(([^)]*)\)")  # in a stop's actType
 
 
-def taxi_type_xml(capacity: int) -> str:
-    """An additional file with the fleet's vehicle type."""
+def taxi_type_xml(capacity: int, *, speed_dev: float = 0.1) -> str:
+    """An additional file with the fleet's vehicle type; each taxi draws its speed
+    factor (its speed over the limit at free flow) around 1 with `speed_dev`."""
     return (
         "<additional>\n"
-        f'  <vType id="{TAXI_TYPE}" vClass="passenger" personCapacity="{int(capacity)}">\n'
+        f'  <vType id="{TAXI_TYPE}" vClass="passenger" personCapacity="{int(capacity)}" '
+        f'speedDev="{float(speed_dev)!r}">\n'
         '    <param key="has.taxi.device" value="true"/>\n'
         '    <param key="device.taxi.pickUpDuration" value="0"/>\n'
         '    <param key="device.taxi.dropOffDuration" value="0"/>\n'
@@ -77,13 +80,13 @@ def taxi_options(dispatcher: str, *, period_s: float) -> list[str]:
 
 def fleet_run_options(
     out_dir: Path, *, dispatcher: str, period_s: float, capacity: int,
-    extra: Sequence[str] = (),
+    speed_dev: float = 0.1, extra: Sequence[str] = (),
 ) -> list[str]:  # fmt: skip
     """SUMO options for a co-simulation writing into `out_dir`: the fleet's vehicle
     type (written there), the taxi device, and SUMO's trip and person records.
     `extra` options are appended; its --additional-files are merged with ours."""
     vtype = out_dir / "fleet.add.xml"
-    vtype.write_text(taxi_type_xml(capacity), encoding="utf-8")
+    vtype.write_text(taxi_type_xml(capacity, speed_dev=speed_dev), encoding="utf-8")
     extra = list(extra)
     additional = [str(vtype)]
     if "--additional-files" in extra:  # SUMO reads one list
@@ -189,6 +192,7 @@ class SumoKernel:
         self._started = False
         self._present = set()
         self.fleet: set[str] = set()  # taxis added and not yet seen leaving
+        self.recorder: TraversalRecorder | None = None  # given every vehicle's link each step
         self.reservation_of: dict[str, str] = {}  # person -> reservation id, once seen
 
     def start(self) -> SumoKernel:
@@ -233,6 +237,13 @@ class SumoKernel:
         while sim.getTime() < t_s - 1e-9:
             libsumo.simulationStep()
             self._count()
+            self._record(sim.getTime(), sim.getArrivedIDList())
+
+    def _record(self, now: float, arrived: Sequence[str]) -> None:
+        if self.recorder is not None:
+            v = libsumo.vehicle
+            ids = v.getIDList()
+            self.recorder.observe(now, ids, [v.getRoadID(x) for x in ids], arrived)
 
     # ------------------------------------------------------------------ fleet
     def add_taxi(self, taxi_id: str, edge: str) -> None:
@@ -394,6 +405,8 @@ class SumoKernel:
                     riding[person] = taxi
                     events.append(StepEvent(now, "pickup", person, taxi, self._odo(taxi)))
             self._present.update(sim.getDepartedPersonIDList())
+            arrived = sim.getArrivedIDList()
+            self._record(now, arrived)
             for person in sim.getArrivedPersonIDList():
                 self._present.discard(person)
                 if person in riding:
@@ -402,7 +415,7 @@ class SumoKernel:
             for taxi in sim.getStartingTeleportIDList():
                 if taxi in self.fleet:
                     events.append(StepEvent(now, "teleport", "", taxi, self._odo(taxi)))
-            for taxi in sim.getArrivedIDList():
+            for taxi in arrived:
                 if taxi in self.fleet:
                     self.fleet.discard(taxi)
                     events.append(StepEvent(now, "taxi_gone", "", taxi, float("nan")))

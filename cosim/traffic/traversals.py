@@ -1,0 +1,194 @@
+"""Link traversals: when each vehicle entered and left each link as SUMO drove it,
+and the link times the planner reads from them, queues included.
+
+Pure numpy and dicts: the kernel reports every vehicle's link each step
+(`TraversalRecorder.observe`). A traversal counts from the step a vehicle is
+first seen on a link it entered from another link to the step it is first
+seen on the next one; the link a vehicle departs on and the one it arrives on
+are not traversals (it neither entered nor left them at an end).
+
+`queue_aware_link_times` is the estimator the live modes plan on
+(docs/method.md, "Link times"): SUMO's mean speed sees only part of a queue,
+the time vehicles spend on a link sees all of it.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+BACKGROUND = -1  # the `vehicle` of a traversal by a vehicle outside the fleet
+
+
+@dataclass(frozen=True)
+class Traversals:
+    """Finished traversals as parallel arrays."""
+
+    link: NDArray[np.int64]
+    t_in_s: NDArray[np.float64]
+    t_out_s: NDArray[np.float64]
+    vehicle: NDArray[np.int64]  # index into the fleet, BACKGROUND otherwise
+
+    @property
+    def duration_s(self) -> NDArray[np.float64]:
+        return self.t_out_s - self.t_in_s
+
+    def __len__(self) -> int:
+        return int(self.link.size)
+
+    def where(self, mask: NDArray[np.bool_]) -> Traversals:
+        return Traversals(self.link[mask], self.t_in_s[mask], self.t_out_s[mask],
+                          self.vehicle[mask])  # fmt: skip
+
+    @classmethod
+    def empty(cls) -> Traversals:
+        return cls(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+
+    @classmethod
+    def concat(cls, parts: Iterable[Traversals]) -> Traversals:
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("link", "t_in_s", "t_out_s", "vehicle")))  # fmt: skip
+
+
+class TraversalRecorder:
+    """Turns each step's (vehicle, link) readings into traversals.
+
+    `fleet` maps the fleet's vehicle ids to their index; other vehicles are
+    background. Roads off the link graph (internal edges) are ignored: the
+    vehicle stays on its last link until it shows on the next one.
+    """
+
+    def __init__(self, link_index: Mapping[str, int], fleet: Mapping[str, int]) -> None:
+        self.link_index = dict(link_index)
+        self.fleet = dict(fleet)
+        # vehicle -> (link, entered at, whether it entered from another link)
+        self.current: dict[str, tuple[int, float, bool]] = {}
+        self._link: list[int] = []
+        self._t_in: list[float] = []
+        self._t_out: list[float] = []
+        self._vehicle: list[int] = []
+
+    def observe(self, t_s: float, vehicles: Sequence[str], roads: Sequence[str],
+                arrived: Iterable[str] = ()) -> None:  # fmt: skip
+        """One step: each vehicle's road now; `arrived` left the simulation this step."""
+        current, index = self.current, self.link_index
+        for vehicle, road in zip(vehicles, roads, strict=True):
+            link = index.get(road)
+            if link is None:
+                continue
+            now = current.get(vehicle)
+            if now is None:
+                current[vehicle] = (link, t_s, False)
+            elif now[0] != link:
+                if now[2]:
+                    self._link.append(now[0])
+                    self._t_in.append(now[1])
+                    self._t_out.append(t_s)
+                    self._vehicle.append(self.fleet.get(vehicle, BACKGROUND))
+                current[vehicle] = (link, t_s, True)
+        for vehicle in arrived:
+            current.pop(vehicle, None)
+
+    def take(self) -> Traversals:
+        """The traversals finished since the last call."""
+        out = Traversals(np.asarray(self._link, np.int64), np.asarray(self._t_in, np.float64),
+                         np.asarray(self._t_out, np.float64),
+                         np.asarray(self._vehicle, np.int64))  # fmt: skip
+        self._link, self._t_in, self._t_out, self._vehicle = [], [], [], []
+        return out
+
+    def on_links(self, *, background_only: bool = True) -> tuple[NDArray[np.int64],
+                                                                   NDArray[np.float64]]:
+        """(link, entry time) of the vehicles on a link they entered from another one."""
+        rows = [(link, t_in) for v, (link, t_in, entered) in self.current.items()
+                if entered and not (background_only and v in self.fleet)]  # fmt: skip
+        if not rows:
+            return np.zeros(0, np.int64), np.zeros(0)
+        links, t_in = zip(*rows, strict=True)
+        return np.asarray(links, np.int64), np.asarray(t_in, np.float64)
+
+
+def queue_aware_link_times(
+    t_s: float, reading_s: NDArray[np.float64], exits: Traversals,
+    on_link: tuple[NDArray[np.int64], NDArray[np.float64]], *, window_s: float,
+) -> NDArray[np.float64]:  # fmt: skip
+    """Per link, the time a vehicle entering now is expected to spend on it.
+
+    The larger of: the time at SUMO's mean-speed reading (`reading_s`); the mean
+    time of the background vehicles that left the link in the last `window_s`;
+    and the longest time a background vehicle still on it has spent so far (a
+    queue that has not discharged yet shows only there).
+    """
+    out = np.asarray(reading_s, np.float64).copy()
+    n = out.size
+    recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND))
+    if len(recent):
+        total = np.bincount(recent.link, weights=recent.duration_s, minlength=n)
+        count = np.bincount(recent.link, minlength=n)
+        has = count > 0
+        out[has] = np.maximum(out[has], total[has] / count[has])
+    links, t_in = on_link
+    if links.size:
+        spent = np.zeros(n)
+        np.maximum.at(spent, links, t_s - t_in)
+        out = np.maximum(out, spent)
+    return out
+
+
+TRAVERSALS_FILE = "traversals.csv.gz"  # in a run's output folder
+TRAVERSAL_COLUMNS = ("link", "t_in", "t_out", "vehicle")  # vehicle: a taxi's id, or empty
+
+
+def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
+                      fleet_ids: Sequence[str]) -> None:  # fmt: skip
+    """Append `chunk` to the gzipped CSV at `path` (header first if it is new).
+
+    Each call writes one complete gzip member, so a run that dies mid-way leaves
+    every earlier chunk readable.
+    """
+    new = not path.exists()
+    lines = [",".join(TRAVERSAL_COLUMNS)] if new else []
+    names = [*fleet_ids, ""]  # BACKGROUND (-1) indexes the empty name
+    lines += [
+        f"{link_ids[link]},{t_in:.0f},{t_out:.0f},{names[vehicle]}"
+        for link, t_in, t_out, vehicle in zip(chunk.link.tolist(), chunk.t_in_s.tolist(),
+                                              chunk.t_out_s.tolist(), chunk.vehicle.tolist(),
+                                              strict=True)
+    ]  # fmt: skip
+    if not lines:
+        return
+    with gzip.open(path, "at", encoding="utf-8", newline="") as stream:
+        stream.write("\n".join(lines) + "\n")
+
+
+def read_traversals(path: Path, link_index: Mapping[str, int],
+                    fleet_index: Mapping[str, int]) -> Traversals:  # fmt: skip
+    """The traversals of `path` (as `append_traversals` writes it); a last member cut
+    short by a crash is dropped with whatever it held."""
+    rows: list[list[str]] = []
+    try:
+        with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
+            for row in csv.reader(stream):
+                rows.append(row)
+    except (EOFError, gzip.BadGzipFile):
+        pass  # the crash's unfinished member
+    if rows and tuple(rows[0]) == TRAVERSAL_COLUMNS:
+        rows = rows[1:]
+    rows = [r for r in rows if len(r) == 4 and r[0] in link_index]
+    if not rows:
+        return Traversals.empty()
+    return Traversals(
+        np.fromiter((link_index[r[0]] for r in rows), np.int64, len(rows)),
+        np.fromiter((float(r[1]) for r in rows), np.float64, len(rows)),
+        np.fromiter((float(r[2]) for r in rows), np.float64, len(rows)),
+        np.fromiter((fleet_index.get(r[3], BACKGROUND) for r in rows), np.int64, len(rows)),
+    )

@@ -1,0 +1,170 @@
+"""Link traversals and the queue-aware link times, against SUMO itself: a ring road
+whose light holds a long red, so a queue stands on the link before it."""
+
+from __future__ import annotations
+
+import gzip
+import itertools
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.graph import load_link_graph
+from cosim.network import build_from_plain
+from cosim.traffic.sumo import SumoKernel
+from cosim.traffic.traversals import (
+    BACKGROUND,
+    TraversalRecorder,
+    Traversals,
+    append_traversals,
+    queue_aware_link_times,
+    read_traversals,
+)
+
+RED_S, GREEN_S = 240, 30  # a long red: the queue behind it outlasts several readings
+EPOCH_S = 30.0
+
+
+def test_recorder_counts_only_links_entered_and_left() -> None:
+    rec = TraversalRecorder({"a": 0, "b": 1, "c": 2}, {"taxi0": 0})
+    rec.observe(1, ["v", "taxi0"], ["a", "b"])  # both depart: not traversals
+    rec.observe(2, ["v", "taxi0"], [":j_0", "b"])  # off the graph: still on a
+    rec.observe(5, ["v", "taxi0"], ["b", "c"])
+    rec.observe(9, ["v", "taxi0"], ["c", "c"], arrived=[])
+    rec.observe(12, ["taxi0"], ["a"], arrived=["v"])  # v arrives on c: not a traversal
+    out = rec.take()
+    got = sorted(zip(out.link.tolist(), out.t_in_s.tolist(), out.t_out_s.tolist(),
+                     out.vehicle.tolist(), strict=True))  # fmt: skip
+    assert got == [(1, 5.0, 9.0, BACKGROUND), (2, 5.0, 12.0, 0)]
+    assert len(rec.take()) == 0
+    links, t_in = rec.on_links(background_only=False)
+    assert links.tolist() == [0] and t_in.tolist() == [12.0]
+
+
+def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
+    path = tmp_path / "t.csv.gz"
+    a = Traversals(np.array([0, 1]), np.array([1.0, 2.0]), np.array([5.0, 9.0]),
+                   np.array([BACKGROUND, 0]))  # fmt: skip
+    b = Traversals(np.array([2]), np.array([3.0]), np.array([4.0]), np.array([BACKGROUND]))
+    append_traversals(path, a, ["x", "y", "z"], ["taxi0"])
+    append_traversals(path, b, ["x", "y", "z"], ["taxi0"])
+    back = read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})
+    assert back.link.tolist() == [0, 1, 2] and back.vehicle.tolist() == [BACKGROUND, 0, BACKGROUND]
+    assert back.duration_s.tolist() == [4.0, 7.0, 1.0]
+    whole = path.read_bytes()
+    path.write_bytes(whole + gzip.compress(b"z,7,8,\n")[:10])  # a member cut short
+    assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 3
+
+
+def test_estimator_takes_the_largest_signal() -> None:
+    reading = np.array([10.0, 10.0, 10.0])
+    exits = Traversals(np.array([0, 0, 1]), np.array([0.0, 50.0, 10.0]),
+                       np.array([40.0, 95.0, 90.0]), np.array([BACKGROUND, BACKGROUND, 3]))
+    out = queue_aware_link_times(100.0, reading, exits, (np.array([2]), np.array([20.0])),
+                                 window_s=60.0)  # fmt: skip
+    # link 0: the exit at 40 is outside the window, the one at 95 took 45 s; link 1: a taxi's
+    # exit (stops count in it) is not used; link 2: a vehicle on it for 80 s already.
+    assert out.tolist() == [45.0, 10.0, 80.0]
+
+
+@pytest.fixture(scope="module")
+def red_light_ring(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A one-lane ring a-b-c-d with a light at c; a heavy flow a->b->c->d."""
+    out = tmp_path_factory.mktemp("ring")
+    nodes = {"a": (0, 0), "b": (400, 0), "c": (800, 0), "d": (800, 400), "e": (0, 400)}
+    types = {"c": "traffic_light"}
+    nod = out / "ring.nod.xml"
+    nod.write_text("<nodes>\n" + "".join(
+        f'  <node id="{k}" x="{x}" y="{y}" type="{types.get(k, "priority")}"/>\n'
+        for k, (x, y) in nodes.items()) + "</nodes>\n")  # fmt: skip
+    ring = ["a", "b", "c", "d", "e", "a"]
+    edg = out / "ring.edg.xml"
+    edg.write_text("<edges>\n" + "".join(
+        f'  <edge id="{u}{v}" from="{u}" to="{v}" numLanes="1" speed="13.9"/>\n'
+        for u, v in itertools.pairwise(ring)) + "</edges>\n")  # fmt: skip
+    build_from_plain(nod, edg, out / "net")
+    tls = out / "tls.add.xml"
+    tls.write_text(
+        '<additional>\n  <tlLogic id="c" type="static" programID="long" offset="0">\n'
+        f'    <phase duration="{RED_S}" state="r"/>\n'
+        f'    <phase duration="{GREEN_S}" state="G"/>\n'
+        "  </tlLogic>\n</additional>\n"
+    )
+    routes = out / "flow.rou.xml"
+    routes.write_text(
+        '<routes>\n  <route id="r" edges="ab bc cd"/>\n'
+        '  <flow id="f" route="r" begin="0" end="900" vehsPerHour="150" departSpeed="max"/>\n'
+        "</routes>\n"
+    )
+    return out
+
+
+def test_queue_aware_times_see_the_queue_behind_a_red_light(
+    red_light_ring: Path, tmp_path: Path
+) -> None:
+    """Against what SUMO says its vehicles did (vehroute exit times): the recorder's
+    traversals, and the estimate at each reading against the time vehicles entering
+    the queued link then actually spent on it."""
+    out = red_light_ring
+    net = out / "net" / "network.net.xml.gz"
+    graph = load_link_graph(net)
+    index = {lid: i for i, lid in enumerate(graph.link_ids)}
+    bc = index["bc"]
+    vehroutes = tmp_path / "vehroutes.xml"
+    kernel = SumoKernel(net, graph.link_ids, route_files=[out / "flow.rou.xml"], end_s=1500,
+                        extra_options=["--additional-files", str(out / "tls.add.xml"),
+                                       "--vehroute-output", str(vehroutes),
+                                       "--vehroute-output.exit-times", "true",
+                                       "--time-to-teleport", "-1",
+                                       # the light holds vehicles even before the link is full
+                                       "--meso-junction-control.limited", "false"])  # fmt: skip
+    kernel.recorder = rec = TraversalRecorder(index, {})
+    readings = []
+    parts = []
+    recent = Traversals.empty()
+    with kernel:
+        for t in np.arange(EPOCH_S, 1200 + 1, EPOCH_S):
+            kernel.step_to(float(t))
+            speeds, _ = kernel.link_states()
+            chunk = rec.take()
+            parts.append(chunk)
+            recent = Traversals.concat([recent.where(recent.t_out_s > t - 60), chunk])
+            reading_s = graph.link_time_s(np.clip(speeds, 0.5, None), meso=True)
+            est = queue_aware_link_times(float(t), reading_s, recent, rec.on_links(),
+                                         window_s=60.0)  # fmt: skip
+            readings.append((float(t), reading_s[bc], est[bc]))
+    mine = Traversals.concat(parts)
+    # SUMO's own record: each vehicle's exit time from every edge of its route.
+    sumo_bc = {}
+    for v in ET.parse(vehroutes).getroot().iter("vehicle"):
+        route = v.find("route")
+        edges = route.get("edges").split()
+        exits = [float(x) for x in route.get("exitTimes").split()]
+        k = edges.index("bc")
+        sumo_bc[v.get("id")] = (exits[k - 1], exits[k])  # entered bc when it left ab
+    t_in_sumo = np.sort([a for a, _ in sumo_bc.values()])
+    t_out_sumo = np.sort([b for _, b in sumo_bc.values()])
+    dur_sumo = np.array([b - a for a, b in sorted(sumo_bc.values())])
+    on_bc = mine.where(mine.link == bc)
+    # The recorder sees a vehicle on its next link the step after SUMO's exit time, or a
+    # few steps later where a queue discharges (meso writes when the vehicle could leave).
+    assert len(on_bc) == len(sumo_bc)
+    for mine_s, sumo_s in ((on_bc.t_in_s, t_in_sumo), (on_bc.t_out_s, t_out_sumo)):
+        lag = np.sort(mine_s) - sumo_s
+        assert np.all((lag >= 0) & (lag <= 6)) and np.median(lag) <= 4
+    # Realized: the mean time on bc of the vehicles entering it in the next epoch.
+    free_s = graph.link_time_s(meso=True)[bc]
+    errors_est, errors_reading = [], []
+    for t, reading, est in readings:
+        entering = (t_in_sumo >= t) & (t_in_sumo < t + EPOCH_S)
+        if not entering.any() or t > 900:
+            continue
+        realized = float(dur_sumo[entering].mean())
+        if realized > 4 * free_s:  # a standing queue
+            errors_est.append(abs(est - realized) / realized)
+            errors_reading.append(abs(reading - realized) / realized)
+    assert len(errors_est) >= 5, "the red light built no standing queue"
+    assert np.median(errors_reading) > 0.5  # mean speed misses most of the queue
+    assert np.median(errors_est) < 0.35
