@@ -87,10 +87,13 @@ class Dispatched(Event):
     vehicle: str
     stops: list[str]
     pickups: list[str]  # the requests newly committed to this taxi
-    planned_s: list[float]  # planned arrival time at each stop (nan for SUMO's dispatchers)
+    # When the plan has the taxi make each stop: a pickup at the start of the customer's
+    # link, a dropoff at the end of theirs (nan for SUMO's dispatchers and repairs).
+    planned_s: list[float]
     rebalanced: bool = False
     relaxed: dict[str, float] = field(default_factory=dict)  # request -> later pickup limit
     repair: str = ""  # why the taxi was sent again through its own stops, if it was
+    route: list[str] = field(default_factory=list)  # the planner's links through the stops
 
 
 @dataclass(frozen=True)

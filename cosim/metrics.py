@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.adherence import Adherence, adherence_summary
 from cosim.events import (
     DroppedOff,
     Ended,
@@ -169,6 +170,7 @@ class RunEvents:
     ended: Ended | None = None
     last_t_s: float = math.nan
     last_phase: str = ""
+    adherence: Adherence = field(default_factory=Adherence)
 
     @classmethod
     def replay(cls, events: Iterable[Event]) -> RunEvents:
@@ -179,6 +181,7 @@ class RunEvents:
 
     def apply(self, event: Event) -> None:
         self.ledger.apply(event)
+        self.adherence.apply(event)
         self.last_t_s = event.t
         if isinstance(event, Started):
             self.started = event
@@ -249,8 +252,10 @@ def outcomes(
 def summarize_run(
     run: RunEvents, *, status: str, max_wait_s: float, max_delay_s: float, wall_time_s: float,
     rides: Mapping[str, tuple[float, float, str]] | None = None,
+    traversals: Mapping[str, Sequence[tuple[str, float, float]]] | None = None,
 ) -> tuple[list[Outcome], dict[str, Any]]:  # fmt: skip
-    """The outcomes and summary.json of a replayed run ended with `status`."""
+    """The outcomes and summary.json of a replayed run ended with `status`
+    (`traversals`: each taxi's links driven, for the route match)."""
     if status not in STATUSES_OF_RUN:
         raise ValueError(f"unknown run status {status!r}")
     s = run.started
@@ -267,6 +272,8 @@ def summarize_run(
         policy=s.policy if s else "", travel_times=s.travel_times if s else "",
         network=s.network if s else "", seed=s.seed if s else 0,
     )  # fmt: skip
+    served = {o.request_id: (o.t_pickup, o.t_dropoff) for o in results if o.status == "served"}
+    summary.update(adherence_summary(run.adherence, served, traversals))
     summary["status"] = status
     summary["simulated_to_s"] = round(run.last_t_s - begin, 2) if s else None
     # How long the run went on after its request window to decide what was open.

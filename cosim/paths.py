@@ -141,6 +141,13 @@ class TravelTimeOracle:
             return self.from_links(src, limit_s=limit_s)[:, dst]
         return self.to_links(dst, limit_s=limit_s)[:, src].T
 
+    def path(self, source: int, target: int) -> list[int]:
+        """The links of a fastest path from `source` to `target`, both included
+        ([source] when they are the same link); [] if `target` is unreachable."""
+        m = self._forward
+        out = _path_search(m.indptr, m.indices, m.data, int(source), int(target))
+        return [int(x) for x in out]
+
     def all_pairs(
         self,
         *,
@@ -261,6 +268,73 @@ def _bounded_searches(
         if early:  # needed nodes beyond the limit were never settled
             for j in range(need_ptr[k], need_ptr[k + 1]):
                 wanted[need[j]] = False
+    return out
+
+
+@njit(cache=True)
+def _path_search(
+    indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
+    source: int, target: int,
+) -> NDArray[np.int64]:  # fmt: skip
+    """Dijkstra from `source` until `target` is settled; the path's nodes in order
+    (empty if unreachable)."""
+    n = indptr.size - 1
+    dist = np.full(n, np.inf)
+    pred = np.full(n, -1, np.int64)
+    heap_d = np.empty(data.size + 1, np.float64)
+    heap_v = np.empty(data.size + 1, np.int64)
+    dist[source] = 0.0
+    heap_d[0], heap_v[0] = 0.0, source
+    size = 1
+    found = source == target
+    while size and not found:
+        d, u = heap_d[0], heap_v[0]
+        size -= 1
+        last_d, last_v = heap_d[size], heap_v[size]
+        i = 0
+        while True:
+            c = 2 * i + 1
+            if c >= size:
+                break
+            if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+                c += 1
+            if heap_d[c] >= last_d:
+                break
+            heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
+            i = c
+        heap_d[i], heap_v[i] = last_d, last_v
+        if d > dist[u]:
+            continue
+        if u == target:
+            found = True
+            break
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = d + data[e]
+            if nd < dist[v]:
+                dist[v] = nd
+                pred[v] = u
+                i = size
+                size += 1
+                while i > 0:
+                    parent = (i - 1) // 2
+                    if heap_d[parent] <= nd:
+                        break
+                    heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
+                    i = parent
+                heap_d[i], heap_v[i] = nd, v
+    if not found:
+        return np.empty(0, np.int64)
+    count = 1
+    v = target
+    while v != source:
+        v = pred[v]
+        count += 1
+    out = np.empty(count, np.int64)
+    v = target
+    for k in range(count - 1, -1, -1):
+        out[k] = v
+        v = pred[v]
     return out
 
 

@@ -15,6 +15,7 @@ from cosim._io import atomic_path, ensure_output_dir, write_csv_atomic, write_js
 from cosim.events import EpochDone, read_events
 from cosim.metrics import REQUEST_COLUMNS, Outcome, RunEvents, summarize_run
 from cosim.traffic.outputs import personinfo_rides
+from cosim.traffic.traversals import TRAVERSALS_FILE, fleet_traversals
 
 EPOCH_COLUMNS = ["t", "n_new", "n_pool", "n_rv_edges", "n_trips", "ilp_s", "total_s",
                  "objective", "n_assigned", "n_rebalanced", "n_rejected", "n_skipped",
@@ -45,9 +46,10 @@ def write_results(
     returns the replayed run and its summary."""
     run = replay(out_dir) if run is None else run
     rides = personinfo_rides(out_dir / "sumo" / "personinfo.xml")
+    traversals = fleet_traversals(out_dir / TRAVERSALS_FILE)
     results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
                                      max_delay_s=max_delay_s, wall_time_s=wall_time_s,
-                                     rides=rides)  # fmt: skip
+                                     rides=rides, traversals=traversals)  # fmt: skip
     for kind, n in (extra_faults or {}).items():
         summary["faults"][kind] = summary["faults"].get(kind, 0) + n
     write_csv_atomic(out_dir / "requests.csv", REQUEST_COLUMNS, [o.row() for o in results])

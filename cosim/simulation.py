@@ -173,6 +173,7 @@ class EpochLoop:
             if o == d:  # no ride to give: never sent to SUMO
                 self.emit(Rejected(begin, rid, SAME_LINK))
         self.link_index = {lid: i for i, lid in enumerate(ids)}
+        (self.out / TRAVERSALS_FILE).unlink(missing_ok=True)  # an earlier run's, appended to
         routes, _ = routed_background(demand.trips, graph, demand.net_path, progress=self.progress)
         # Both plan on link times as SUMO meso realizes them (segments of whole steps).
         self.truth = TravelTimeOracle(graph, meso=True)
@@ -285,6 +286,10 @@ class EpochLoop:
                 ))  # fmt: skip
                 if rec.ilp_status != "optimal":
                     self.emit(Fault(t_end, "ilp_fallback", detail=rec.ilp_status))
+            append_traversals(self.out / TRAVERSALS_FILE, self.recorder.take(),
+                              graph.link_ids, taxi_ids)  # fmt: skip
+            append_traversals(self.out / TRAVERSALS_FILE, self.recorder.open_fleet(),
+                              graph.link_ids, taxi_ids)  # fmt: skip
             final = kernel.taxis(taxi_ids)
             odometers = {tx.id: (tx.odometer_m, len(tx.persons)) for tx in final}
             t_now = kernel_time(kernel, end)
@@ -549,13 +554,31 @@ class EpochLoop:
             if error is not None:
                 self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
                 continue
+            # The plan's times are at the ends of the stops' links; SUMO picks up at the
+            # start of the origin link, which it reaches that link's time earlier.
+            link_s = self.plan_oracle.link_time_s
+            planned = [float(s.t_s - (link_s[s.link] if s.kind == "pickup" else 0.0))
+                       for s in plan.stops]  # fmt: skip
+            route = self._planned_route(self.link_index[by_id[vid].edge],
+                                        [s.link for s in plan.stops])  # fmt: skip
+            ids = self.plan_oracle.graph.link_ids
             self.emit(Dispatched(
-                t_s, vid, [s.request_id for s in plan.stops], list(plan.pickups),
-                [float(s.t_s) for s in plan.stops], plan.rebalanced,
+                t_s, vid, [s.request_id for s in plan.stops], list(plan.pickups), planned,
+                plan.rebalanced,
                 {rid: float(v) for rid, v in result.latest_pickup_s.items()
                  if rid in plan.pickups},
+                route=[ids[link] for link in route],
             ))  # fmt: skip
         return skipped
+
+    def _planned_route(self, start: int, stop_links: Sequence[int]) -> list[int]:
+        """The planner's links from the taxi's link through its stops' links, in order
+        (each fastest under the plan's link times; a stop on the link before it adds none)."""
+        route = [start]
+        for link in stop_links:
+            if link != route[-1]:
+                route += self.plan_oracle.path(route[-1], link)[1:]
+        return route
 
     def _time_out(self, kernel: SumoKernel, t_s: float) -> None:
         """SUMO's dispatchers: requests waiting too long are rejected, as ours would be."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import networkx as nx
 import numpy as np
 import pytest
@@ -140,3 +142,25 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
     for k in range(targets.size):
         np.testing.assert_allclose(early[k][needed[k]], full[k][needed[k]])
     assert np.isinf(early).sum() > 0  # and it did stop early somewhere
+
+
+@settings(max_examples=60, deadline=None)
+@given(random_graphs())
+def test_path_is_a_walk_of_the_shortest_cost(case: tuple[LinkGraph, np.ndarray]) -> None:
+    """Each path follows arcs of the graph, and its cost (the links after the first) is
+    networkx's shortest-path cost; unreachable targets give no path."""
+    graph, speeds = case
+    oracle = TravelTimeOracle(graph)
+    oracle.set_link_times(graph.link_time_s(speeds))
+    ref = _reference(graph, speeds)
+    arcs = set(zip(graph.tails.tolist(), graph.indices.tolist(), strict=True))
+    link_time = graph.link_time_s(speeds)
+    for a in range(graph.n_links):
+        for b in range(graph.n_links):
+            path = oracle.path(a, b)
+            if not np.isfinite(ref[a, b]):
+                assert path == []
+                continue
+            assert path[0] == a and path[-1] == b
+            assert all((u, v) in arcs for u, v in itertools.pairwise(path))
+            assert sum(link_time[v] for v in path[1:]) == pytest.approx(ref[a, b], rel=1e-9)

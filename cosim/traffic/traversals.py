@@ -106,6 +106,16 @@ class TraversalRecorder:
         self._link, self._t_in, self._t_out, self._vehicle = [], [], [], []
         return out
 
+    def open_fleet(self) -> Traversals:
+        """The fleet's links in progress, as traversals not yet left (t_out nan)."""
+        rows = [(link, t_in, self.fleet[v]) for v, (link, t_in, _) in self.current.items()
+                if v in self.fleet]  # fmt: skip
+        if not rows:
+            return Traversals.empty()
+        links, t_in, vehicle = zip(*rows, strict=True)
+        return Traversals(np.asarray(links, np.int64), np.asarray(t_in, np.float64),
+                          np.full(len(rows), np.nan), np.asarray(vehicle, np.int64))  # fmt: skip
+
     def on_links(self, *, background_only: bool = True) -> tuple[NDArray[np.int64],
                                                                    NDArray[np.float64]]:
         """(link, entry time) of the vehicles on a link they entered from another one."""
@@ -192,3 +202,21 @@ def read_traversals(path: Path, link_index: Mapping[str, int],
         np.fromiter((float(r[2]) for r in rows), np.float64, len(rows)),
         np.fromiter((fleet_index.get(r[3], BACKGROUND) for r in rows), np.int64, len(rows)),
     )
+
+
+def fleet_traversals(path: Path) -> dict[str, list[tuple[str, float, float]]] | None:
+    """Each taxi's traversals in `path` as (link, entered, left), in order; left is nan
+    for the link it was on when the run ended. None if the run wrote no such file."""
+    if not path.exists():
+        return None
+    out: dict[str, list[tuple[str, float, float]]] = {}
+    try:
+        with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
+            for row in csv.reader(stream):
+                if len(row) == 4 and row[3] and row[3] != "vehicle":
+                    out.setdefault(row[3], []).append((row[0], float(row[1]), float(row[2])))
+    except (EOFError, gzip.BadGzipFile):
+        pass  # a crash's unfinished member
+    for rows in out.values():
+        rows.sort(key=lambda r: r[1])
+    return out
