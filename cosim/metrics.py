@@ -217,11 +217,13 @@ _WHEN = {"complete": "by the end of the run", "interrupted": "when the run was i
 def outcomes(
     ledger: Ledger, *, status: str = "complete",
     rides: Mapping[str, tuple[float, float, str]] | None = None, drained: bool = False,
+    direct_s: Mapping[str, float] | None = None,
 ) -> list[Outcome]:  # fmt: skip
     """Each request's outcome, in request order. `rides` (SUMO person -> boarding,
     alighting, vehicle: SUMO's own record) replace the times the events saw for
     the rides SUMO finished; `status` (and `drained`: the run had a drain) words
-    the reasons of unfinished ones."""
+    the reasons of unfinished ones. `direct_s` (request -> direct time, the
+    realized ruler of `cosim.ruler`) replaces the direct times taken at joining."""
     when = _WHEN.get(status, "by the end of the run")
     if status == "complete" and drained:
         when = "by the end of the drain (sim.drain_s)"
@@ -244,8 +246,9 @@ def outcomes(
                 reason = f"not picked up {when}"
         if result != "served":
             dropoff = math.nan
+        direct = direct_s.get(r.id, r.direct_s) if direct_s is not None else r.direct_s
         out.append(Outcome(r.id, r.t_request_s, r.origin, r.destination, result, vehicle,
-                           pickup, dropoff, r.direct_s, reason))  # fmt: skip
+                           pickup, dropoff, direct, reason))  # fmt: skip
     return out
 
 
@@ -253,14 +256,16 @@ def summarize_run(
     run: RunEvents, *, status: str, max_wait_s: float, max_delay_s: float, wall_time_s: float,
     rides: Mapping[str, tuple[float, float, str]] | None = None,
     traversals: Mapping[str, Sequence[tuple[str, float, float]]] | None = None,
+    direct_s: Mapping[str, float] | None = None,
 ) -> tuple[list[Outcome], dict[str, Any]]:  # fmt: skip
     """The outcomes and summary.json of a replayed run ended with `status`
-    (`traversals`: each taxi's links driven, for the route match)."""
+    (`traversals`: each taxi's links driven, for the route match; `direct_s`: the
+    realized ruler's direct times, see `outcomes`)."""
     if status not in STATUSES_OF_RUN:
         raise ValueError(f"unknown run status {status!r}")
     s = run.started
     results = outcomes(run.ledger, status=status, rides=rides,
-                       drained=bool(s and s.drain_s > 0))  # fmt: skip
+                       drained=bool(s and s.drain_s > 0), direct_s=direct_s)  # fmt: skip
     decided = [e for e in run.epochs if e.total_s is not None]
     begin = s.begin_s if s else math.nan
     summary = summarize(
@@ -274,6 +279,9 @@ def summarize_run(
     )  # fmt: skip
     served = {o.request_id: (o.t_pickup, o.t_dropoff) for o in results if o.status == "served"}
     summary.update(adherence_summary(run.adherence, served, traversals))
+    # The ruler delay is measured against: realized after the run (cosim.ruler), or, without
+    # a traversal record, the live link times when the request joined the pool.
+    summary["direct_ruler"] = "realized" if direct_s is not None else "live_at_join"
     summary["status"] = status
     summary["simulated_to_s"] = round(run.last_t_s - begin, 2) if s else None
     # How long the run went on after its request window to decide what was open.

@@ -11,11 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cosim._io import atomic_path, ensure_output_dir, write_csv_atomic, write_json_atomic
 from cosim.events import EpochDone, read_events
 from cosim.metrics import REQUEST_COLUMNS, Outcome, RunEvents, summarize_run
 from cosim.traffic.outputs import personinfo_rides
-from cosim.traffic.traversals import TRAVERSALS_FILE, fleet_traversals
+from cosim.traffic.traversals import TRAVERSALS_FILE, fleet_traversals, read_traversals
 
 EPOCH_COLUMNS = ["t", "n_new", "n_pool", "n_rv_edges", "n_trips", "ilp_s", "total_s",
                  "objective", "n_assigned", "n_rebalanced", "n_rejected", "n_skipped",
@@ -49,7 +51,8 @@ def write_results(
     traversals = fleet_traversals(out_dir / TRAVERSALS_FILE)
     results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
                                      max_delay_s=max_delay_s, wall_time_s=wall_time_s,
-                                     rides=rides, traversals=traversals)  # fmt: skip
+                                     rides=rides, traversals=traversals,
+                                     direct_s=realized_direct_s(out_dir, run))  # fmt: skip
     for kind, n in (extra_faults or {}).items():
         summary["faults"][kind] = summary["faults"].get(kind, 0) + n
     write_csv_atomic(out_dir / "requests.csv", REQUEST_COLUMNS, [o.row() for o in results])
@@ -58,6 +61,33 @@ def write_results(
         _figures(out_dir, run, results, max_wait_s=max_wait_s, max_delay_s=max_delay_s)
     write_json_atomic(out_dir / "summary.json", summary)  # last: it says the run is written
     return run, summary
+
+
+def realized_direct_s(out_dir: Path, run: RunEvents) -> dict[str, float] | None:
+    """Each request's direct time over the link times SUMO realized in the run
+    (`cosim.ruler`); None without the run's network or traversal record."""
+    from cosim.graph import load_link_graph
+    from cosim.ruler import direct_times_s, realized_profile
+
+    path = out_dir / TRAVERSALS_FILE
+    if run.started is None or not path.exists() or not Path(run.started.network).exists():
+        return None
+    graph = load_link_graph(run.started.network)
+    index = {lid: i for i, lid in enumerate(graph.link_ids)}
+    traversals = read_traversals(path, index, {})
+    records = [r for r in run.ledger.records.values()
+               if r.origin in index and r.destination in index]  # fmt: skip
+    if not len(traversals) or not records:
+        return None
+    profile = realized_profile(traversals, graph.link_time_s(meso=True),
+                               t0_s=float(traversals.t_in_s.min()),
+                               t1_s=float(traversals.t_in_s.max()) + 1.0)  # fmt: skip
+    direct = direct_times_s(
+        graph, profile, np.array([index[r.origin] for r in records]),
+        np.array([index[r.destination] for r in records]),
+        np.array([r.t_request_s for r in records]),
+    )  # fmt: skip
+    return {r.id: float(d) for r, d in zip(records, direct, strict=True)}
 
 
 def _figures(
