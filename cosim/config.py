@@ -64,6 +64,10 @@ class TrafficConfig:
     # taxi past the end of its route: SUMO 1.28 then removes it with its customers and
     # later crashes on their reservations (docs/sumo-notes.md).
     teleport_after_s: float = 0.0
+    # With teleports off, a gridlock never dissolves: a background vehicle that has been on
+    # one link this long leaves the simulation instead (taxis never do); 0 = never. Longer
+    # than the slowest queues that still move (taxis spent up to 580 s on one link).
+    jam_clear_s: float = 600.0
 
 
 @dataclass(frozen=True)
@@ -180,7 +184,7 @@ _POSITIVE = {
 }  # fmt: skip
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("traffic", "teleport_after_s"),
-    ("dispatch", "w_r"), ("sim", "drain_s"), ("fleet", "speed_dev"),
+    ("traffic", "jam_clear_s"), ("dispatch", "w_r"), ("sim", "drain_s"), ("fleet", "speed_dev"),
     ("dispatch", "max_vehicles_per_request"), ("dispatch", "ilp_gap"),
     ("demand", "od_slice_s"), ("demand", "od_smoothing"), ("demand", "begin_s"), ("sim", "begin_s"),
     ("demand", "seed"), ("demand", "training_seed"), ("partition", "seed"), ("sim", "seed"),

@@ -179,6 +179,15 @@ class Odometers(Event):
 
 
 @dataclass(frozen=True)
+class JamCleared(Event):
+    """Background vehicles stuck on one link for traffic.jam_clear_s left SUMO."""
+
+    kind: ClassVar[str] = "jam_cleared"
+    vehicles: int
+    links: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
 class Ended(Event):
     """The loop ended on its own terms ("complete" or "interrupted")."""
 
@@ -191,7 +200,8 @@ class Ended(Event):
 KINDS: dict[str, type[Event]] = {
     cls.kind: cls
     for cls in (Started, Known, Phase, Fleet, Joined, Dispatched, Skipped, PickedUp,
-                DroppedOff, Rejected, Released, Fault, EpochDone, Odometers, Ended)
+                DroppedOff, Rejected, Released, Fault, EpochDone, Odometers, JamCleared,
+                Ended)
 }  # fmt: skip
 
 

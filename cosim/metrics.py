@@ -26,6 +26,7 @@ from cosim.events import (
     EpochDone,
     Event,
     Fault,
+    JamCleared,
     Odometers,
     Phase,
     PickedUp,
@@ -171,6 +172,7 @@ class RunEvents:
     last_t_s: float = math.nan
     last_phase: str = ""
     adherence: Adherence = field(default_factory=Adherence)
+    background_removed: int = 0  # stuck background vehicles taken out of SUMO
 
     @classmethod
     def replay(cls, events: Iterable[Event]) -> RunEvents:
@@ -205,6 +207,8 @@ class RunEvents:
             self.faults[event.fault] = self.faults.get(event.fault, 0) + 1
         elif isinstance(event, Ended):
             self.ended = event
+        elif isinstance(event, JamCleared):
+            self.background_removed += event.vehicles
 
 
 NOT_PICKED_UP = "not picked up by the end of the run"
@@ -287,6 +291,7 @@ def summarize_run(
     # How long the run went on after its request window to decide what was open.
     summary["drain_simulated_s"] = round(max(run.last_t_s - s.end_s, 0.0), 2) if s else None
     summary["teleports"] = run.ended.teleports if run.ended else None
+    summary["background_removed"] = run.background_removed
     summary["faults"] = dict(sorted(run.faults.items()))
     # Served rides SUMO's person records lack (SUMO died before writing them): their
     # times are the events', a step or two later than SUMO's own.

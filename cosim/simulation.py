@@ -11,8 +11,10 @@ announced by a `phase` event, so a crash names the last one):
 2. **advance**: SUMO runs to the epoch's end; pickups, dropoffs, taxi
    teleports and taxis leaving the simulation are recorded as SUMO reports
    them, with the taxi's odometer;
-3. **read**: the fleet (link, position, passengers), the new reservations
-   (their requests join the pool) and the link speeds (smoothed);
+3. **read**: the link times (`cosim.traffic.traversals`), the fleet (link,
+   position, passengers) and the new reservations (their requests join the
+   pool); background vehicles stuck on one link for `traffic.jam_clear_s`
+   leave SUMO (with jam teleports off, nothing else ends a gridlock);
 4. **repair**: committed requests of a taxi that left SUMO get a new person
    and go back to the pool; a customer who left with the taxi is rejected;
    a taxi that passed a stop it still owes is sent through its stops again;
@@ -62,6 +64,7 @@ from cosim.events import (
     EventLog,
     Fault,
     Fleet,
+    JamCleared,
     Joined,
     Known,
     Odometers,
@@ -252,6 +255,7 @@ class EpochLoop:
                     break
                 self._phase(t_end, k, "read")
                 self._read_links(kernel, sampler, t_end)
+                self._clear_jams(kernel, t_end)
                 taxis = kernel.taxis(taxi_ids)
                 for taxi in kernel.vanished():
                     self._step_event("taxi_gone", "", taxi, t_end, math.nan)
@@ -306,6 +310,22 @@ class EpochLoop:
         return status
 
     # ------------------------------------------------------------ phases
+    def _clear_jams(self, kernel: SumoKernel, t_s: float) -> None:
+        """Background vehicles stuck on one link for traffic.jam_clear_s leave SUMO: with
+        jam teleports off (they drop taxis) nothing else ends a gridlock."""
+        limit = self.config.traffic.jam_clear_s
+        if limit <= 0:
+            return
+        stuck = self.recorder.stuck(t_s, limit)
+        if not stuck:
+            return
+        ids = self.truth.graph.link_ids
+        links = sorted({ids[self.recorder.current[v][0]] for v in stuck})
+        for v in stuck:
+            kernel.remove_vehicle(v)
+        self.recorder.forget(stuck)
+        self.emit(JamCleared(t_s, len(stuck), links))
+
     def _read_links(self, kernel: SumoKernel, sampler: SpeedSampler, t_s: float) -> None:
         """SUMO's link speeds and the traversals since the last reading (written to
         traversals.csv.gz); the live link times follow from both (`cosim.traffic.traversals`)."""

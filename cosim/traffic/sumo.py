@@ -287,6 +287,11 @@ class SumoKernel:
             libsumo.person.remove(person_id)
         self._present.discard(person_id)
 
+    def remove_vehicle(self, vehicle_id: str) -> None:
+        """Take a (background) vehicle out of the simulation now."""
+        with contextlib.suppress(libsumo.TraCIException):  # gone already
+            libsumo.vehicle.remove(vehicle_id)
+
     def new_reservations(self) -> list[Reservation]:
         """The reservations no taxi holds yet (states new and retrieved).
 

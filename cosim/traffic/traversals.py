@@ -106,6 +106,16 @@ class TraversalRecorder:
         self._link, self._t_in, self._t_out, self._vehicle = [], [], [], []
         return out
 
+    def stuck(self, t_s: float, limit_s: float) -> list[str]:
+        """Vehicles outside the fleet that have been on their link longer than `limit_s`."""
+        return [v for v, (_, t_in, _) in self.current.items()
+                if t_s - t_in > limit_s and v not in self.fleet]  # fmt: skip
+
+    def forget(self, vehicles: Iterable[str]) -> None:
+        """These vehicles left the simulation without arriving."""
+        for v in vehicles:
+            self.current.pop(v, None)
+
     def open_fleet(self) -> Traversals:
         """The fleet's links in progress, as traversals not yet left (t_out nan)."""
         rows = [(link, t_in, self.fleet[v]) for v, (link, t_in, _) in self.current.items()
