@@ -148,6 +148,19 @@ class TravelTimeOracle:
         out = _path_search(m.indptr, m.indices, m.data, int(source), int(target))
         return [int(x) for x in out]
 
+    def loop_path(self, link: int) -> list[int]:
+        """The links of the fastest way from the end of `link` round to its end again
+        (it first, it last); [] if there is none."""
+        graph = self.graph
+        best: list[int] = []
+        best_s = np.inf
+        for after in graph.indices[graph.indptr[link] : graph.indptr[link + 1]].tolist():
+            back = self.path(after, link)
+            cost = float(self.link_time_s[back].sum()) if back else np.inf
+            if cost < best_s:
+                best, best_s = [link, *back], cost
+        return best
+
     def all_pairs(
         self,
         *,

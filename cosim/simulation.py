@@ -53,7 +53,7 @@ from tqdm import tqdm
 from cosim._io import ensure_output_dir
 from cosim.config import Config
 from cosim.demand.build import build_demand
-from cosim.dispatch.model import Onboard, Request, Snapshot, Vehicle
+from cosim.dispatch.model import Onboard, Request, Snapshot, Stop, Vehicle
 from cosim.dispatch.registry import PolicySpec, policy_spec
 from cosim.events import (
     Dispatched,
@@ -579,8 +579,7 @@ class EpochLoop:
             link_s = self.plan_oracle.link_time_s
             planned = [float(s.t_s - (link_s[s.link] if s.kind == "pickup" else 0.0))
                        for s in plan.stops]  # fmt: skip
-            route = self._planned_route(self.link_index[by_id[vid].edge],
-                                        [s.link for s in plan.stops])  # fmt: skip
+            route = self._planned_route(self.link_index[by_id[vid].edge], plan.stops)
             ids = self.plan_oracle.graph.link_ids
             self.emit(Dispatched(
                 t_s, vid, [s.request_id for s in plan.stops], list(plan.pickups), planned,
@@ -591,13 +590,22 @@ class EpochLoop:
             ))  # fmt: skip
         return skipped
 
-    def _planned_route(self, start: int, stop_links: Sequence[int]) -> list[int]:
-        """The planner's links from the taxi's link through its stops' links, in order
-        (each fastest under the plan's link times; a stop on the link before it adds none)."""
+    def _planned_route(self, start: int, stops: Sequence[Stop]) -> list[int]:
+        """The planner's links from the taxi's link through its stops' links, in order,
+        each leg fastest under the plan's link times. A stop on the link the route is on
+        adds none, but a pickup there (the customer waits at the link's start, which the
+        taxi has passed) goes round the loop back to it, as the planner's legs do."""
         route = [start]
-        for link in stop_links:
-            if link != route[-1]:
-                route += self.plan_oracle.path(route[-1], link)[1:]
+        at_start = False  # whether the taxi is still at the start of route[-1]
+        for stop in stops:
+            if stop.link != route[-1]:
+                route += self.plan_oracle.path(route[-1], stop.link)[1:]
+                at_start = True
+            elif stop.kind == "pickup" and not at_start:
+                route += self.plan_oracle.loop_path(stop.link)[1:]
+                at_start = True
+            if stop.kind == "dropoff":
+                at_start = False  # it drops off at the link's end
         return route
 
     def _time_out(self, kernel: SumoKernel, t_s: float) -> None:

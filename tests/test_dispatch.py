@@ -208,3 +208,30 @@ def test_zero_weight_is_exactly_reactive(oracle, trip_ends) -> None:
     skewed[0, 0] = 1.0
     kl = make_policy("dpgmm", oracle, heavy, link_region=link_region, q=skewed)(snap)
     assert kl.record.objective != reactive.record.objective
+
+
+def test_a_pickup_behind_the_vehicle_costs_the_loop_round() -> None:
+    """A customer waits at the start of their link. A vehicle on that link, or one that
+    just dropped someone off at its end, is past them and must go round: links
+    0 -> 1 -> 2 -> 0 (10, 20, 30 s), plus a spur 0 -> 3 -> 0 (5, 5 s)."""
+    from cosim.dispatch.legs import LegTimes
+    from cosim.graph import LinkGraph
+    from cosim.paths import TravelTimeOracle
+
+    graph = LinkGraph.from_arcs(np.array([[0, 1], [1, 2], [2, 0], [0, 3], [3, 0]]),
+                                length_m=np.array([10.0, 20.0, 30.0, 5.0]),
+                                speed_limit_mps=np.ones(4))  # fmt: skip
+    oracle = TravelTimeOracle(graph)
+    legs = LegTimes(oracle, 0.0)
+    legs.require([0, 1, 2], [1e9] * 3)
+    loop = 5.0 + 10.0  # 0 -> 3 -> 0, from the end of 0 to its end again
+    assert legs.loop_s(0) == loop
+    assert oracle.loop_path(0) == [0, 3, 0]
+    # One passenger on board bound for link 0; a request from link 0 to link 2.
+    out = legs.legs(1, np.array([0, 0, 2]), n_onboard=1)
+    assert out[1, 2] == loop  # dropoff at the end of 0, then the pickup at its start
+    assert out[0, 2] == out[0, 1] == 40.0  # from link 1 the pickup comes first on the way
+    # A vehicle on link 0 itself is past the start of it.
+    own = legs.legs(0, np.array([0, 2]), n_onboard=0)
+    assert own[0, 1] == loop and own[1, 2] == 50.0
+    assert legs.legs(0, np.array([0, 2]))[0, 1] == 0.0  # without the stop kinds: as before

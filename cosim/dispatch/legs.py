@@ -113,9 +113,37 @@ class LegTimes:
             out[:, known] = self._table[rows][:, src].T
         return out
 
-    def legs(self, start: int, stops: NDArray[np.int64]) -> NDArray[np.float64]:
-        """The (1 + S, 1 + S) leg matrix of `cosim.dispatch.routing`: node 0 is `start`."""
+    def legs(
+        self, start: int, stops: NDArray[np.int64], *, n_onboard: int | None = None
+    ) -> NDArray[np.float64]:
+        """The (1 + S, 1 + S) leg matrix of `cosim.dispatch.routing`: node 0 is `start`.
+
+        With `n_onboard`, the stops are those of `routing.stop_links` (that many
+        dropoffs, then a pickup and a dropoff per request), and a pickup on the
+        link of a dropoff before it, or on the vehicle's own link, costs the
+        loop back round to it: a customer waits at the start of the link, and a
+        vehicle at a dropoff (or on its way along the link) is past it.
+        """
         nodes = np.concatenate([[start], stops])
         out = np.full((nodes.size, nodes.size), np.inf)
         out[:, 1:] = self.matrix(nodes, stops.tolist())
+        if n_onboard is None:
+            return out
+        pickups = [b for b in range(n_onboard, stops.size) if (b - n_onboard) % 2 == 0]
+        dropoffs = [a for a in range(stops.size) if a < n_onboard or (a - n_onboard) % 2 == 1]
+        for b in pickups:
+            link = int(stops[b])
+            at = [0] + [a + 1 for a in dropoffs if stops[a] == link]
+            at = [a for a in at if nodes[a] == link]
+            if at:
+                out[at, b + 1] = self.loop_s(link)
         return out
+
+    def loop_s(self, link: int) -> float:
+        """The fastest way from the end of `link` round to its end again (inf if it was
+        not searched that far: only a required link's times are known)."""
+        graph = self.oracle.graph
+        after = graph.indices[graph.indptr[link] : graph.indptr[link + 1]]
+        if after.size == 0:
+            return float("inf")
+        return float(np.min(self.oracle.link_time_s[after] + self.into(link)[after]))

@@ -41,8 +41,13 @@ def rebalance(
     legs.require([pool[r].origin for r in left_out], deadline)
     links = np.array([v.link for v in snapshot.vehicles], dtype=np.int64)
     remaining = np.array([v.remaining_s for v in snapshot.vehicles])
-    # arrive[k, v]: when vehicle v could be at the origin of left_out[k].
-    arrive = now + remaining[None, :] + legs.matrix(links, [pool[r].origin for r in left_out]).T
+    # arrive[k, v]: when vehicle v could be at the origin of left_out[k]; one already on
+    # that link is past the customer (waiting at its start) and goes round.
+    origins = [pool[r].origin for r in left_out]
+    leg = legs.matrix(links, origins)
+    for k, origin in enumerate(origins):
+        leg[links == origin, k] = legs.loop_s(origin)
+    arrive = now + remaining[None, :] + leg.T
     reachable = arrive <= deadline[:, None]
     rejected = {r: REJECT_UNREACHABLE for k, r in enumerate(left_out) if not reachable[k].any()}
     plans: dict[int, Plan] = {}

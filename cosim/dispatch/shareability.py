@@ -80,6 +80,7 @@ def pair_feasible(a: Request, b: Request, legs: LegTimes, t_now_s: float, capaci
     for start in (a, b):
         virtual = Vehicle("virtual", start.origin, 0.0, capacity)
         stops = stop_links(virtual, [a, b])
+        # The vehicle stands where the customer waits, not past it: no loop to pick up.
         if solve(build_problem(virtual, [a, b], t_now_s, legs.legs(start.origin, stops))):
             return True
     return False

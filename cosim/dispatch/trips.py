@@ -63,7 +63,8 @@ def trip_stops(trip: Trip, snapshot: Snapshot, legs: LegTimes) -> tuple[Stop, ..
 
 def _problem(vehicle: Vehicle, requests: list[Request], legs: LegTimes, t_now_s: float) -> Problem:
     stops = stop_links(vehicle, requests)
-    return build_problem(vehicle, requests, t_now_s, legs.legs(vehicle.link, stops))
+    leg_s = legs.legs(vehicle.link, stops, n_onboard=len(vehicle.onboard))
+    return build_problem(vehicle, requests, t_now_s, leg_s)
 
 
 def late_trips(vehicles: dict[int, Vehicle], legs: LegTimes, t_now_s: float) -> list[Trip]:
@@ -156,7 +157,7 @@ def _grow(
     start = time.perf_counter()
     on = vehicle.onboard
     stops = stop_links(vehicle, requests)  # the committed requests come first
-    leg_full = legs.legs(vehicle.link, stops)
+    leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on))
     links = np.concatenate([[vehicle.link], stops])
     n_fixed = len(vehicle.committed)
     index = [-1] * n_fixed + list(pool_index)
