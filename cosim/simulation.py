@@ -126,6 +126,7 @@ class EpochLoop:
         self._reported: set[tuple[str, str, str]] = set()  # repair faults already counted
         self.inject: Callable[[SumoKernel, int, float], None] | None = None  # tests' faults
         self._log: EventLog | None = None
+        self.slowness: dict[str, float] = {}  # taxi -> Vehicle.slowness, from its speed factor
 
     # ------------------------------------------------------------------ events
     def emit(self, event: Event) -> None:
@@ -257,6 +258,9 @@ class EpochLoop:
                 self._read_links(kernel, sampler, t_end)
                 self._clear_jams(kernel, t_end)
                 taxis = kernel.taxis(taxi_ids)
+                for tx in taxis:  # SUMO draws each taxi's speed factor when it enters
+                    if tx.id not in self.slowness:
+                        self.slowness[tx.id] = max(1.0, 1.0 / kernel.speed_factor(tx.id))
                 for taxi in kernel.vanished():
                     self._step_event("taxi_gone", "", taxi, t_end, math.nan)
                 if k == 1 and len(kernel.fleet) < len(taxi_ids):  # DESIGN.md 4b's fleet check
@@ -515,10 +519,11 @@ class EpochLoop:
                 Vehicle(
                     tx.id,
                     link,
-                    (1.0 - frac) * float(link_time[link]),
+                    (1.0 - frac) * float(link_time[link]) * self.slowness.get(tx.id, 1.0),
                     self.config.fleet.capacity,
                     tuple(onboard),
                     tuple(self._request(r) for r in committed.get(tx.id, [])),
+                    self.slowness.get(tx.id, 1.0),
                 )
             )
         pool = tuple(self._request(r) for r in self.ledger.in_state(State.WAITING))

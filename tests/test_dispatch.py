@@ -235,3 +235,28 @@ def test_a_pickup_behind_the_vehicle_costs_the_loop_round() -> None:
     own = legs.legs(0, np.array([0, 2]), n_onboard=0)
     assert own[0, 1] == loop and own[1, 2] == 50.0
     assert legs.legs(0, np.array([0, 2]))[0, 1] == 0.0  # without the stop kinds: as before
+
+
+def test_a_slow_driver_is_planned_slower() -> None:
+    """Vehicle.slowness stretches every leg: the same pickup is made later, and one that
+    only a driver at the limit reaches in time is not planned for a slow one."""
+    from dataclasses import replace
+
+    from cosim.dispatch.legs import LegTimes
+    from cosim.dispatch.model import Request, Vehicle
+    from cosim.dispatch.trips import route_trip
+    from cosim.graph import LinkGraph
+    from cosim.paths import TravelTimeOracle
+
+    graph = LinkGraph.from_arcs(np.array([[0, 1], [1, 2], [2, 0]]),
+                                length_m=np.array([10.0, 20.0, 30.0]),
+                                speed_limit_mps=np.ones(3))  # fmt: skip
+    legs = LegTimes(TravelTimeOracle(graph), 0.0)
+    legs.require([0, 1, 2], [1e9] * 3)
+    request = Request.make("r", 0.0, 0, 1, 20.0, max_wait_s=45.0, max_delay_s=100.0)
+    vehicle = Vehicle("v", 1, 0.0, 2)  # 1 -> 2 -> 0: at the pickup after 40 s
+    _, stops = route_trip(vehicle, [request], legs, 0.0)
+    assert [s.t_s for s in stops] == [40.0, 60.0]
+    _, slow = route_trip(replace(vehicle, slowness=1.1), [request], legs, 0.0)
+    assert [s.t_s for s in slow] == pytest.approx([44.0, 66.0])
+    assert route_trip(replace(vehicle, slowness=1.2), [request], legs, 0.0) is None

@@ -81,6 +81,10 @@ class Vehicle:
     # Requests given to this vehicle earlier and not yet picked up that it must keep: SUMO
     # (1.28) cannot take a dispatched reservation back from a taxi. Every plan serves them.
     committed: tuple[Request, ...] = ()
+    # How much longer than the link times this vehicle takes: its driver's speed factor f
+    # makes free-flow links take 1/f as long. Queues do not care, so only f < 1 counts
+    # (1/f on every leg: on the safe side in a queue).
+    slowness: float = 1.0
 
     @property
     def free_seats(self) -> int:

@@ -47,7 +47,8 @@ def rebalance(
     leg = legs.matrix(links, origins)
     for k, origin in enumerate(origins):
         leg[links == origin, k] = legs.loop_s(origin)
-    arrive = now + remaining[None, :] + leg.T
+    slowness = np.array([v.slowness for v in snapshot.vehicles])
+    arrive = now + remaining[None, :] + leg.T * slowness[None, :]
     reachable = arrive <= deadline[:, None]
     rejected = {r: REJECT_UNREACHABLE for k, r in enumerate(left_out) if not reachable[k].any()}
     plans: dict[int, Plan] = {}

@@ -308,6 +308,10 @@ class SumoKernel:
             self.reservation_of[r.person] = r.id
         return out
 
+    def speed_factor(self, vehicle_id: str) -> float:
+        """The vehicle's speed factor (its speed over the limit at free flow)."""
+        return float(libsumo.vehicle.getSpeedFactor(vehicle_id))
+
     def taxis(self, taxi_ids: Sequence[str]) -> list[Taxi]:
         """Position, passengers and odometer of each taxi still in the simulation."""
         v = libsumo.vehicle
