@@ -86,6 +86,9 @@ class DispatchConfig:
     reject_after_s: float = 300.0
     w_r: float = 1.0
     travel_times: str = "dynamic"  # or "static"
+    # Taxis drive the planner's route through their stops (SUMO routes them otherwise, on
+    # its own static travel times).
+    follow_plan: bool = True
     max_vehicles_per_request: int = 30  # nearest first; 0 = no cap
     trip_budget_s: float = 0.2  # per vehicle, for growing its trips
     ilp_time_limit_s: float = 10.0  # per component

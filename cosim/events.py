@@ -94,6 +94,7 @@ class Dispatched(Event):
     relaxed: dict[str, float] = field(default_factory=dict)  # request -> later pickup limit
     repair: str = ""  # why the taxi was sent again through its own stops, if it was
     route: list[str] = field(default_factory=list)  # the planner's links through the stops
+    follows_route: bool = False  # the taxi was set to drive `route` (else SUMO's own)
 
 
 @dataclass(frozen=True)

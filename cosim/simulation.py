@@ -575,7 +575,8 @@ class EpochLoop:
                 self.emit(Skipped(t_s, vid, reason))
                 skipped += 1
                 continue
-            error = kernel.dispatch(vid, [kernel.reservation_of[p] for p in persons])
+            reservations = [kernel.reservation_of[p] for p in persons]
+            error = kernel.dispatch(vid, reservations)
             if error is not None:
                 self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
                 continue
@@ -584,16 +585,34 @@ class EpochLoop:
             link_s = self.plan_oracle.link_time_s
             planned = [float(s.t_s - (link_s[s.link] if s.kind == "pickup" else 0.0))
                        for s in plan.stops]  # fmt: skip
-            route = self._planned_route(self.link_index[by_id[vid].edge], plan.stops)
             ids = self.plan_oracle.graph.link_ids
+            route = [ids[link] for link in
+                     self._planned_route(self.link_index[by_id[vid].edge], plan.stops)]
+            follows = self.config.dispatch.follow_plan and self._drive(
+                kernel, vid, route, reservations, t_s)  # fmt: skip
             self.emit(Dispatched(
                 t_s, vid, [s.request_id for s in plan.stops], list(plan.pickups), planned,
                 plan.rebalanced,
                 {rid: float(v) for rid, v in result.latest_pickup_s.items()
                  if rid in plan.pickups},
-                route=[ids[link] for link in route],
+                route=route, follows_route=follows,
             ))  # fmt: skip
         return skipped
+
+    def _drive(self, kernel: SumoKernel, vid: str, route: list[str], reservations: list[str],
+               t_s: float) -> bool:  # fmt: skip
+        """Make the dispatched taxi drive the planner's route; whether it does. Should SUMO
+        not keep its stops on it, the taxi is dispatched again on SUMO's own route."""
+        if not route or kernel.route_ahead(vid) == route:
+            return bool(route)
+        why = kernel.drive(vid, route)
+        if why is None:
+            return True
+        self.emit(Fault(t_s, "route_refused", vehicle=vid, detail=why))
+        error = kernel.dispatch(vid, reservations)  # SUMO's own route and stops again
+        if error is not None:
+            self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
+        return False
 
     def _planned_route(self, start: int, stops: Sequence[Stop]) -> list[int]:
         """The planner's links from the taxi's link through its stops' links, in order,
@@ -604,11 +623,16 @@ class EpochLoop:
         at_start = False  # whether the taxi is still at the start of route[-1]
         for stop in stops:
             if stop.link != route[-1]:
-                route += self.plan_oracle.path(route[-1], stop.link)[1:]
+                leg = self.plan_oracle.path(route[-1], stop.link)
                 at_start = True
             elif stop.kind == "pickup" and not at_start:
-                route += self.plan_oracle.loop_path(stop.link)[1:]
+                leg = self.plan_oracle.loop_path(stop.link)
                 at_start = True
+            else:
+                leg = [stop.link]
+            if not leg:
+                return []  # unreachable under the plan's times: SUMO routes it
+            route += leg[1:]
             if stop.kind == "dropoff":
                 at_start = False  # it drops off at the link's end
         return route

@@ -58,14 +58,15 @@ def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
     assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 3
 
 
-def test_estimator_takes_the_largest_signal() -> None:
+def test_estimator_signals_by_hand() -> None:
     reading = np.array([10.0, 10.0, 10.0])
     exits = Traversals(np.array([0, 0, 1]), np.array([0.0, 50.0, 10.0]),
                        np.array([40.0, 95.0, 90.0]), np.array([BACKGROUND, BACKGROUND, 3]))
-    out = queue_aware_link_times(100.0, reading, exits, (np.array([2]), np.array([20.0])),
-                                 window_s=60.0)  # fmt: skip
-    # link 0: the exit at 40 is outside the window, the one at 95 took 45 s; link 1: a taxi's
-    # exit (stops count in it) is not used; link 2: a vehicle on it for 80 s already.
+    on_link = (np.array([2, 0]), np.array([20.0, 10.0]))
+    out = queue_aware_link_times(100.0, reading, exits, on_link, window_s=60.0)
+    # link 0: the exit at 40 is outside the window, the one at 95 took 45 s (a vehicle on it
+    # for 90 s does not count where vehicles leave); link 1: a taxi's exit (its stops count
+    # in it) is not used; link 2: nobody left it, and a vehicle has been on it for 80 s.
     assert out.tolist() == [45.0, 10.0, 80.0]
 
 

@@ -387,6 +387,56 @@ class SumoKernel:
             return str(exc)
         return None
 
+    def route_ahead(self, taxi_id: str) -> list[str]:
+        """The taxi's route from its current edge on."""
+        v = libsumo.vehicle
+        return list(v.getRoute(taxi_id))[max(v.getRouteIndex(taxi_id), 0) :]
+
+    def drive(self, taxi_id: str, edges: Sequence[str]) -> str | None:
+        """Make a dispatched taxi drive `edges` (its current edge first, then through the
+        edges of its stops in their order); None, or why it could not.
+
+        In meso `setRoute` treats the taxi as just inserted (SUMO 1.28): it keeps the
+        new route but drops the stops `dispatchTaxi` made and brings back any stop
+        ever set with `setStop` whose edge is on the route. So the unreached stops
+        are read first, the ones SUMO brought back removed, and ours set again in
+        order with their pickup and dropoff labels; a stop already reached is left
+        as it is. If they do not come back exactly, the caller dispatches the taxi
+        again, which restores SUMO's own route and stops (docs/sumo-notes.md).
+        """
+        v = libsumo.vehicle
+        before = [x for x in v.getStops(taxi_id) if x.arrival < 0]
+        try:
+            v.setRoute(taxi_id, list(edges))
+            if not v.isRouteValid(taxi_id):  # a link closed to taxis, say: SUMO's router knows
+                return "the route is not valid for the taxi"
+            for x in reversed(v.getStops(taxi_id)):  # setStop with duration 0 removes a stop
+                if x.arrival < 0:
+                    edge, lane = x.lane.rsplit("_", 1)
+                    v.setStop(taxi_id, edge, pos=x.endPos, laneIndex=int(lane), duration=0)
+            for x in before:
+                edge, lane = x.lane.rsplit("_", 1)
+                n = len(v.getStops(taxi_id))
+                v.setStop(taxi_id, edge, pos=x.endPos, laneIndex=int(lane), duration=x.duration,
+                          flags=x.stopFlags & (libsumo.STOP_TRIGGERED | libsumo.STOP_PARKING),
+                          startPos=x.startPos)  # fmt: skip
+                after = v.getStops(taxi_id)
+                new = [i for i, y in enumerate(after)
+                       if not y.actType and (y.lane, y.endPos) == (x.lane, x.endPos)]  # fmt: skip
+                if len(after) != n + 1 or len(new) != 1:
+                    return f"stop {x.actType or x.lane} did not come back once"
+                v.setStopParameter(taxi_id, new[0], "actType", x.actType)
+                picks = [person for act, person, _ in _STOP_ACTS.findall(x.actType)
+                         if act == "pickup"]  # fmt: skip
+                if picks:
+                    v.setStopParameter(taxi_id, new[0], "permitted", " ".join(picks))
+        except libsumo.TraCIException as exc:
+            return str(exc)
+        got = [(y.lane, y.endPos, y.actType) for y in v.getStops(taxi_id) if y.arrival < 0]
+        if got != [(x.lane, x.endPos, x.actType) for x in before]:
+            return "the stops came back in another order"
+        return None
+
     def advance(
         self, t_s: float, watch: set[str], riding: dict[str, str], *,
         stop: Callable[[], bool] = lambda: False,

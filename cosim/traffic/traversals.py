@@ -143,24 +143,27 @@ def queue_aware_link_times(
 ) -> NDArray[np.float64]:  # fmt: skip
     """Per link, the time a vehicle entering now is expected to spend on it.
 
-    The larger of: the time at SUMO's mean-speed reading (`reading_s`); the mean
-    time of the background vehicles that left the link in the last `window_s`;
-    and the longest time a background vehicle still on it has spent so far (a
-    queue that has not discharged yet shows only there).
+    Where background vehicles left the link in the last `window_s`: the larger of
+    their mean time on it and the time at SUMO's mean-speed reading
+    (`reading_s`). Where none left it: the larger of the reading and the longest
+    time a background vehicle still on it has spent so far (a queue that is not
+    discharging, behind a red light say, shows only there). The longest time is
+    not used where vehicles do leave: it is an extreme of many, and planned
+    routes add up the bias of every link (docs/method.md, "Link times").
     """
     out = np.asarray(reading_s, np.float64).copy()
     n = out.size
     recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND))
-    if len(recent):
+    count = np.bincount(recent.link, minlength=n)
+    has = count > 0
+    if has.any():
         total = np.bincount(recent.link, weights=recent.duration_s, minlength=n)
-        count = np.bincount(recent.link, minlength=n)
-        has = count > 0
         out[has] = np.maximum(out[has], total[has] / count[has])
     links, t_in = on_link
     if links.size:
         spent = np.zeros(n)
         np.maximum.at(spent, links, t_s - t_in)
-        out = np.maximum(out, spent)
+        out[~has] = np.maximum(out[~has], spent[~has])
     return out
 
 
