@@ -85,7 +85,7 @@ class DispatchConfig:
     max_delay_s: float = 240.0
     reject_after_s: float = 300.0
     w_r: float = 1.0
-    travel_times: str = "dynamic"  # or "static"
+    travel_times: str = "dynamic"  # "static", "predictive" or "oracle" (cosim.forecast)
     # Taxis drive the planner's route through their stops (SUMO routes them otherwise, on
     # its own static travel times).
     follow_plan: bool = True
@@ -173,7 +173,7 @@ def _absolute(section: str, key: str, value: Any, base: Path) -> Any:
 
 _CHOICES = {
     ("demand", "profile"): ("evening_peak", "flat"),
-    ("dispatch", "travel_times"): ("dynamic", "static"),
+    ("dispatch", "travel_times"): ("dynamic", "static", "predictive", "oracle"),
     ("dispatch", "policy"): tuple(POLICIES),
 }
 _POSITIVE = {

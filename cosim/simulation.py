@@ -75,6 +75,7 @@ from cosim.events import (
     Skipped,
     Started,
 )
+from cosim.forecast import LOOKAHEAD_S, PROFILE_MODES, forecast_s, load_profile, profile_path
 from cosim.ledger import Ledger, Record, State
 from cosim.paths import TravelTimeOracle
 from cosim.traffic.background import routed_background
@@ -184,6 +185,9 @@ class EpochLoop:
         self.plan_oracle = (
             self.truth if disp.travel_times == "dynamic" else TravelTimeOracle(graph, meso=True)
         )
+        self.profile = None  # what oracle and predictive plan on (cosim.forecast)
+        if disp.travel_times in PROFILE_MODES:
+            self.profile = load_profile(profile_path(cfg), graph)
         policy = None if spec.builtin else self._policy(demand, spec)
         options = fleet_run_options(
             ensure_output_dir(self.out / "sumo"), dispatcher=spec.sumo_algorithm,
@@ -217,7 +221,7 @@ class EpochLoop:
                 t = min(t + cfg.traffic.speed_sample_s, begin)
                 kernel.step_to(t)
                 self._read_links(kernel, sampler, t)
-            if self.plan_oracle is not self.truth:  # static: the warm-up's speeds, held fixed
+            if disp.travel_times == "static":  # the warm-up's speeds, held fixed
                 self.plan_oracle.set_speeds(sampler.speeds_mps)
             rng = np.random.default_rng(sim.seed)
             starts = rng.choice(demand.trips.origin, size=len(taxi_ids))
@@ -341,9 +345,14 @@ class EpochLoop:
         self._recent = Traversals.concat([old.where(old.t_out_s > t_s - self.window_s), chunk])
         graph = self.truth.graph
         reading_s = graph.link_time_s(sampler.last_reading_mps, meso=True)
-        self.truth.set_link_times(queue_aware_link_times(
-            t_s, reading_s, self._recent, self.recorder.on_links(), window_s=self.window_s
-        ))  # fmt: skip
+        live_s = queue_aware_link_times(t_s, reading_s, self._recent, self.recorder.on_links(),
+                                        window_s=self.window_s)  # fmt: skip
+        self.truth.set_link_times(live_s)
+        mode = self.config.dispatch.travel_times
+        if self.profile is not None and mode == "oracle":
+            self.plan_oracle.set_link_times(self.profile.at(t_s + LOOKAHEAD_S))
+        elif self.profile is not None:
+            self.plan_oracle.set_link_times(forecast_s(live_s, self.profile, t_s, LOOKAHEAD_S))
 
     def _policy(self, demand: Any, spec: PolicySpec) -> Any:
         from cosim.demand.od import training_q
@@ -596,6 +605,8 @@ class EpochLoop:
                 {rid: float(v) for rid, v in result.latest_pickup_s.items()
                  if rid in plan.pickups},
                 route=route, follows_route=follows,
+                pickup_link_s={s.request_id: float(link_s[s.link]) for s in plan.stops
+                               if s.kind == "pickup"},
             ))  # fmt: skip
         return skipped
 

@@ -81,8 +81,19 @@ def run_supervised(
 ) -> RunOutcome:  # fmt: skip
     """One co-simulation in a supervised child; the outputs are written whatever
     becomes of it (see the module docstring)."""
+    from cosim.forecast import PROFILE_MODES, ensure_profile
     from cosim.results import clear_results, replay, write_results
 
+    if config.dispatch.travel_times in PROFILE_MODES:  # its reference run comes first
+        def reference(cfg: Config, where: Path) -> int:
+            if progress:
+                print(f"cosim: the {config.dispatch.travel_times} mode's reference run "
+                      f"(sim.seed = {cfg.sim.seed}, cached) goes first, into {where}",
+                      file=sys.stderr)  # fmt: skip
+            return run_supervised(cfg, where, progress=progress,
+                                  sumo_options=sumo_options).exit_status  # fmt: skip
+
+        ensure_profile(config, reference)
     started = time.perf_counter()
     out = ensure_output_dir(out_dir)
     clear_results(out)

@@ -1,0 +1,118 @@
+"""Link times ahead: the profiles of earlier runs, and the forecast built on them.
+
+`dispatch.travel_times = "oracle"` plans on the link times a finished run of
+the same scenario and seed realized (`cosim.ruler.LinkTimeProfile`): nobody
+has these in practice; they show how close a mode comes to perfect knowledge.
+`"predictive"` plans on a forecast from the live reading and a time-of-day
+profile learned from a training run of the same scenario with another seed
+(sim.seed + TRAINING_SEED_OFFSET):
+
+    F(t + h) = P(t + h) * (L(t) / P(t)) ** exp(-h / ANOMALY_TAU_S)
+
+per link: the live reading's departure from the profile fades as the
+horizon grows, and the profile carries the time of day (docs/method.md,
+"Link times ahead"). Both modes plan every epoch on one set of link times,
+those at `LOOKAHEAD_S` from now.
+
+The runs behind a profile are ordinary `cosim run`s in `dynamic` mode,
+kept with their profile in the cache (like the routed background traffic)
+under the id of their configuration, so each is run once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.config import Config
+from cosim.errors import CosimError
+from cosim.graph import LinkGraph
+from cosim.ruler import LinkTimeProfile, realized_profile
+from cosim.traffic.background import cache_dir
+from cosim.traffic.traversals import TRAVERSALS_FILE, read_traversals
+
+LOOKAHEAD_S = 240.0  # plans use the link times this far ahead (docs/method.md)
+ANOMALY_TAU_S = 150.0
+TRAINING_SEED_OFFSET = 100
+PROFILE_MODES = ("oracle", "predictive")
+
+
+def reference_config(config: Config) -> Config:
+    """The run whose realized link times a profile mode plans on: the same scenario in
+    dynamic mode, at the same seed (oracle) or at the training seed (predictive)."""
+    seed = config.sim.seed
+    if config.dispatch.travel_times == "predictive":
+        seed += TRAINING_SEED_OFFSET
+    return dataclasses.replace(
+        config,
+        dispatch=dataclasses.replace(config.dispatch, travel_times="dynamic"),
+        sim=dataclasses.replace(config.sim, seed=seed),
+    )
+
+
+def profile_path(config: Config) -> Path:
+    """Where the profile of `config`'s reference run is kept."""
+    return cache_dir() / "profiles" / reference_config(config).run_id() / "profile.npz"
+
+
+def ensure_profile(config: Config, run: Callable[[Config, Path], int]) -> Path:
+    """The profile `config` plans on, running its reference run first if it is not
+    cached (`run(config, out_dir)` returns the run's exit status)."""
+    path = profile_path(config)
+    if path.exists():
+        return path
+    reference = reference_config(config)
+    out = path.parent / "run"
+    status = run(reference, out)
+    traversals = out / TRAVERSALS_FILE
+    if status != 0 or not traversals.exists():
+        raise CosimError(f"the reference run for dispatch.travel_times = "
+                         f"{config.dispatch.travel_times} did not finish (exit status "
+                         f"{status}; its outputs are in {out})")  # fmt: skip
+    from cosim.demand.build import network_file
+    from cosim.graph import load_link_graph
+
+    graph = load_link_graph(network_file(reference))
+    profile = profile_of_run(out, graph)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, t0_s=profile.t0_s, bin_s=profile.bin_s, times_s=profile.times_s,
+                        links=_links_digest(graph))  # fmt: skip
+    tmp.replace(path)
+    return path
+
+
+def profile_of_run(out_dir: Path, graph: LinkGraph) -> LinkTimeProfile:
+    """The realized profile of the finished run in `out_dir`."""
+    index = {lid: i for i, lid in enumerate(graph.link_ids)}
+    traversals = read_traversals(out_dir / TRAVERSALS_FILE, index, {})
+    if not len(traversals):
+        raise CosimError(f"{out_dir / TRAVERSALS_FILE}: no link traversals to learn from")
+    return realized_profile(traversals, graph.link_time_s(meso=True),
+                            t0_s=float(traversals.t_in_s.min()),
+                            t1_s=float(traversals.t_in_s.max()) + 1.0)  # fmt: skip
+
+
+def load_profile(path: Path, graph: LinkGraph) -> LinkTimeProfile:
+    """A cached profile, checked against the network it is for."""
+    with np.load(path) as data:
+        if str(data["links"]) != _links_digest(graph):
+            raise CosimError(f"{path}: a profile of another network; delete it to rebuild")
+        return LinkTimeProfile(float(data["t0_s"]), float(data["bin_s"]),
+                               np.asarray(data["times_s"], np.float64))  # fmt: skip
+
+
+def forecast_s(live_s: NDArray[np.float64], profile: LinkTimeProfile, t_s: float,
+               horizon_s: float) -> NDArray[np.float64]:  # fmt: skip
+    """Per link, the forecast time for a vehicle entering `horizon_s` from `t_s`."""
+    now, ahead = profile.at(t_s), profile.at(t_s + horizon_s)
+    weight = float(np.exp(-horizon_s / ANOMALY_TAU_S))
+    return ahead * (np.asarray(live_s, np.float64) / now) ** weight
+
+
+def _links_digest(graph: LinkGraph) -> str:
+    return hashlib.sha256("\n".join(graph.link_ids).encode()).hexdigest()[:16]
