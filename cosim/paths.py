@@ -9,6 +9,7 @@ swap in SUMO's current speeds every epoch without rebuilding anything.
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -79,16 +80,39 @@ class TravelTimeOracle:
             return
         self._set_weights(self.graph.capacity_weights(speeds))
 
-    def set_link_times(self, link_time_s: ArrayLike) -> None:
-        """Use these link traversal times (one per link, s) from now on; travel-time
+    def set_link_times(
+        self, link_time_s: ArrayLike, *, turn_delay_s: ArrayLike | None = None
+    ) -> None:
+        """Use these link traversal times (one per link, s) from now on, plus on each arc
+        i -> j `turn_delay_s` (the extra time on i of vehicles turning to j); travel-time
         weighting only. `speeds_mps` then keeps the last speeds set, if any."""
         if self.weighting != "travel_time":
             raise ValueError("link times need the travel_time weighting")
         times = np.asarray(link_time_s, dtype=np.float64)
         if times.shape != (self.n_links,) or not np.all(times >= 0) or np.isinf(times).any():
             raise ValueError(f"expected {self.n_links} finite non-negative link times")
+        weights = times[self.graph.indices]
+        if turn_delay_s is not None:
+            delay = np.asarray(turn_delay_s, dtype=np.float64)
+            if delay.shape != weights.shape or not np.all(delay >= 0) or np.isinf(delay).any():
+                raise ValueError(f"expected {weights.size} finite non-negative turn delays")
+            weights = weights + delay
         self.link_time_s = times.copy()
-        self._set_weights(times[self.graph.indices])
+        self._set_weights(weights)
+
+    def arcs_from(self, link: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The links after `link` and the weights of the arcs to them."""
+        m = self._forward
+        lo, hi = m.indptr[link], m.indptr[link + 1]
+        return m.indices[lo:hi].astype(np.int64), m.data[lo:hi].copy()
+
+    def path_cost_s(self, path: Sequence[int]) -> float:
+        """The cost of a path of linked links (its arcs' weights)."""
+        total = 0.0
+        for a, b in itertools.pairwise(path):
+            heads, weights = self.arcs_from(a)
+            total += float(weights[heads == b].min())
+        return total
 
     def _set_weights(self, weights: FloatArray) -> None:
         self._forward.data[:] = weights
@@ -151,12 +175,11 @@ class TravelTimeOracle:
     def loop_path(self, link: int) -> list[int]:
         """The links of the fastest way from the end of `link` round to its end again
         (it first, it last); [] if there is none."""
-        graph = self.graph
         best: list[int] = []
         best_s = np.inf
-        for after in graph.indices[graph.indptr[link] : graph.indptr[link + 1]].tolist():
+        for after in self.arcs_from(link)[0].tolist():
             back = self.path(after, link)
-            cost = float(self.link_time_s[back].sum()) if back else np.inf
+            cost = self.path_cost_s([link, *back]) if back else np.inf
             if cost < best_s:
                 best, best_s = [link, *back], cost
         return best

@@ -86,12 +86,14 @@ from cosim.traffic.traversals import (
     TraversalRecorder,
     Traversals,
     append_traversals,
+    movement_delays_s,
     queue_aware_link_times,
 )
 
 PHASES = ("persons", "advance", "read", "repair", "oracle", "snapshot", "policy", "apply",
           "emit")  # fmt: skip
 LINK_TIME_WINDOW_S = 60.0  # exits this recent set the live link times (docs/method.md)
+TURN_WAIT_S = 60.0  # background vehicles on a link this long are asked which turn they wait for
 TIMED_OUT = "waited dispatch.reject_after_s without a pickup"
 SAME_LINK = "origin and destination are the same link"
 LOST_ON_BOARD = "its taxi left the simulation with the customer on board"
@@ -347,7 +349,18 @@ class EpochLoop:
         reading_s = graph.link_time_s(sampler.last_reading_mps, meso=True)
         live_s = queue_aware_link_times(t_s, reading_s, self._recent, self.recorder.on_links(),
                                         window_s=self.window_s)  # fmt: skip
-        self.truth.set_link_times(live_s)
+        # Who waits long for which turn: only those vehicles' routes are asked for.
+        lingering = self.recorder.lingering(t_s, TURN_WAIT_S)
+        nexts = kernel.next_edges([v for v, _, _ in lingering])
+        keep = [(link, self.link_index[n], t_in)
+                for (_, link, t_in), n in zip(lingering, nexts, strict=True)
+                if n in self.link_index]  # fmt: skip
+        waiting = (np.array([w[0] for w in keep], np.int64),
+                   np.array([w[1] for w in keep], np.int64),
+                   np.array([w[2] for w in keep], np.float64))  # fmt: skip
+        turn_s = movement_delays_s(t_s, live_s, graph.tails, graph.indices, self._recent,
+                                   waiting, window_s=self.window_s)  # fmt: skip
+        self.truth.set_link_times(live_s, turn_delay_s=turn_s)
         mode = self.config.dispatch.travel_times
         if self.profile is not None and mode == "oracle":
             self.plan_oracle.set_link_times(self.profile.at(t_s + LOOKAHEAD_S))

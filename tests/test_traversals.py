@@ -19,6 +19,7 @@ from cosim.traffic.traversals import (
     TraversalRecorder,
     Traversals,
     append_traversals,
+    movement_delays_s,
     queue_aware_link_times,
     read_traversals,
 )
@@ -169,3 +170,22 @@ def test_queue_aware_times_see_the_queue_behind_a_red_light(
     assert len(errors_est) >= 5, "the red light built no standing queue"
     assert np.median(errors_reading) > 0.5  # mean speed misses most of the queue
     assert np.median(errors_est) < 0.35
+
+
+def test_turn_delays_by_hand() -> None:
+    """Link 0 turns to 1 or 2. Those who turned to 1 lately took 50 s on 0 (its time is
+    20 s): 30 s more. Nobody turned to 2, but one vehicle has waited 70 s for it."""
+    tails, heads = np.array([0, 0, 1, 2]), np.array([1, 2, 0, 0])
+    link_s = np.array([20.0, 10.0, 10.0])
+    exits = Traversals(np.array([0, 0, 0]), np.array([40.0, 50.0, 0.0]),
+                       np.array([90.0, 100.0, 10.0]), np.array([BACKGROUND, BACKGROUND, 1]),
+                       np.array([1, 1, 2]))  # fmt: skip
+    waiting = (np.array([0, 0]), np.array([2, 1]), np.array([30.0, 95.0]))
+    out = movement_delays_s(100.0, link_s, tails, heads, exits, waiting, window_s=60.0)
+    # arc 0->2: a taxi's exit does not count; the waiting vehicle sets it: 70 - 20
+    assert out.tolist() == [30.0, 50.0, 0.0, 0.0]
+    fast = Traversals(np.array([1]), np.array([95.0]), np.array([100.0]),
+                      np.array([BACKGROUND]), np.array([0]))  # fmt: skip
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    assert movement_delays_s(100.0, link_s, tails, heads, fast, none, window_s=60.0).tolist() == [
+        0.0, 0.0, 0.0, 0.0]  # faster than the link's time: never below 0

@@ -142,8 +142,7 @@ class LegTimes:
     def loop_s(self, link: int) -> float:
         """The fastest way from the end of `link` round to its end again (inf if it was
         not searched that far: only a required link's times are known)."""
-        graph = self.oracle.graph
-        after = graph.indices[graph.indptr[link] : graph.indptr[link + 1]]
+        after, weights = self.oracle.arcs_from(link)
         if after.size == 0:
             return float("inf")
-        return float(np.min(self.oracle.link_time_s[after] + self.into(link)[after]))
+        return float(np.min(weights + self.into(link)[after]))

@@ -387,6 +387,19 @@ class SumoKernel:
             return str(exc)
         return None
 
+    def next_edges(self, vehicle_ids: Sequence[str]) -> list[str]:
+        """Each vehicle's next edge on its route ("" at its last edge, or if it is gone)."""
+        v = libsumo.vehicle
+        out = []
+        for x in vehicle_ids:
+            try:
+                route, k = v.getRoute(x), v.getRouteIndex(x)
+            except libsumo.TraCIException:
+                out.append("")
+                continue
+            out.append(route[k + 1] if 0 <= k < len(route) - 1 else "")
+        return out
+
     def route_ahead(self, taxi_id: str) -> list[str]:
         """The taxi's route from its current edge on."""
         v = libsumo.vehicle

@@ -34,6 +34,11 @@ class Traversals:
     t_in_s: NDArray[np.float64]
     t_out_s: NDArray[np.float64]
     vehicle: NDArray[np.int64]  # index into the fleet, BACKGROUND otherwise
+    next_link: NDArray[np.int64] = None  # type: ignore[assignment]  # the link it left to; -1
+
+    def __post_init__(self) -> None:
+        if self.next_link is None:
+            object.__setattr__(self, "next_link", np.full(self.link.size, -1, np.int64))
 
     @property
     def duration_s(self) -> NDArray[np.float64]:
@@ -44,7 +49,7 @@ class Traversals:
 
     def where(self, mask: NDArray[np.bool_]) -> Traversals:
         return Traversals(self.link[mask], self.t_in_s[mask], self.t_out_s[mask],
-                          self.vehicle[mask])  # fmt: skip
+                          self.vehicle[mask], self.next_link[mask])  # fmt: skip
 
     @classmethod
     def empty(cls) -> Traversals:
@@ -56,7 +61,7 @@ class Traversals:
         if not parts:
             return cls.empty()
         return cls(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in ("link", "t_in_s", "t_out_s", "vehicle")))  # fmt: skip
+                     for f in ("link", "t_in_s", "t_out_s", "vehicle", "next_link")))  # fmt: skip
 
 
 class TraversalRecorder:
@@ -76,6 +81,7 @@ class TraversalRecorder:
         self._t_in: list[float] = []
         self._t_out: list[float] = []
         self._vehicle: list[int] = []
+        self._next: list[int] = []
 
     def observe(self, t_s: float, vehicles: Sequence[str], roads: Sequence[str],
                 arrived: Iterable[str] = ()) -> None:  # fmt: skip
@@ -94,6 +100,7 @@ class TraversalRecorder:
                     self._t_in.append(now[1])
                     self._t_out.append(t_s)
                     self._vehicle.append(self.fleet.get(vehicle, BACKGROUND))
+                    self._next.append(link)
                 current[vehicle] = (link, t_s, True)
         for vehicle in arrived:
             current.pop(vehicle, None)
@@ -101,15 +108,21 @@ class TraversalRecorder:
     def take(self) -> Traversals:
         """The traversals finished since the last call."""
         out = Traversals(np.asarray(self._link, np.int64), np.asarray(self._t_in, np.float64),
-                         np.asarray(self._t_out, np.float64),
-                         np.asarray(self._vehicle, np.int64))  # fmt: skip
-        self._link, self._t_in, self._t_out, self._vehicle = [], [], [], []
+                         np.asarray(self._t_out, np.float64), np.asarray(self._vehicle, np.int64),
+                         np.asarray(self._next, np.int64))  # fmt: skip
+        self._link, self._t_in, self._t_out, self._vehicle, self._next = [], [], [], [], []
         return out
 
     def stuck(self, t_s: float, limit_s: float) -> list[str]:
         """Vehicles outside the fleet that have been on their link longer than `limit_s`."""
         return [v for v, (_, t_in, _) in self.current.items()
                 if t_s - t_in > limit_s and v not in self.fleet]  # fmt: skip
+
+    def lingering(self, t_s: float, min_s: float) -> list[tuple[str, int, float]]:
+        """(vehicle, link, entered) of background vehicles that entered their link from
+        another and have been on it longer than `min_s`."""
+        return [(v, link, t_in) for v, (link, t_in, entered) in self.current.items()
+                if entered and t_s - t_in > min_s and v not in self.fleet]  # fmt: skip
 
     def forget(self, vehicles: Iterable[str]) -> None:
         """These vehicles left the simulation without arriving."""
@@ -167,8 +180,55 @@ def queue_aware_link_times(
     return out
 
 
+def movement_delays_s(
+    t_s: float, link_s: NDArray[np.float64], tails: NDArray[np.int64],
+    heads: NDArray[np.int64], exits: Traversals,
+    waiting: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]], *,
+    window_s: float,
+) -> NDArray[np.float64]:  # fmt: skip
+    """Per arc i -> j of the link graph, how much longer than `link_s[i]` a vehicle
+    leaving link i towards j spends on it: the turn's own queue.
+
+    Meso queues each turn of a link apart, so a blocked turn holds its vehicles
+    while the others flow. Where background vehicles made the turn in the last
+    `window_s`: their mean time on i, less `link_s[i]`; where none did: the
+    longest time a vehicle waiting for the turn (`waiting`: its link, its next
+    link, when it entered) has spent so far, less `link_s[i]`. Never below 0.
+    """
+    n = link_s.size
+    keys = tails * n + heads
+    order = np.argsort(keys, kind="stable")
+
+    def arc_of(i: NDArray[np.int64], j: NDArray[np.int64]) -> NDArray[np.int64]:
+        k = i * n + j
+        at = np.minimum(np.searchsorted(keys[order], k), keys.size - 1)
+        return np.where(keys[order][at] == k, order[at], -1)
+
+    out = np.zeros(keys.size)
+    recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND)
+                         & (exits.next_link >= 0))  # fmt: skip
+    seen = np.zeros(keys.size, bool)
+    if len(recent):
+        arcs = arc_of(recent.link, recent.next_link)
+        ok = arcs >= 0
+        total = np.bincount(arcs[ok], weights=recent.duration_s[ok], minlength=keys.size)
+        count = np.bincount(arcs[ok], minlength=keys.size)
+        seen = count > 0
+        out[seen] = total[seen] / count[seen] - link_s[tails[seen]]
+    links, nexts, t_in = waiting
+    if links.size:
+        arcs = arc_of(links, nexts)
+        ok = arcs >= 0
+        spent = np.zeros(keys.size)
+        np.maximum.at(spent, arcs[ok], t_s - t_in[ok])
+        blocked = ~seen & (spent > 0)
+        out[blocked] = spent[blocked] - link_s[tails[blocked]]
+    return np.maximum(out, 0.0)
+
+
 TRAVERSALS_FILE = "traversals.csv.gz"  # in a run's output folder
-TRAVERSAL_COLUMNS = ("link", "t_in", "t_out", "vehicle")  # vehicle: a taxi's id, or empty
+# vehicle: a taxi's id, or empty; next: the link it left to (empty at the end of the run)
+TRAVERSAL_COLUMNS = ("link", "t_in", "t_out", "vehicle", "next")
 
 
 def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
@@ -181,11 +241,12 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     new = not path.exists()
     lines = [",".join(TRAVERSAL_COLUMNS)] if new else []
     names = [*fleet_ids, ""]  # BACKGROUND (-1) indexes the empty name
+    ids = [*link_ids, ""]  # -1 (no next link) indexes the empty name
     lines += [
-        f"{link_ids[link]},{t_in:.0f},{t_out:.0f},{names[vehicle]}"
-        for link, t_in, t_out, vehicle in zip(chunk.link.tolist(), chunk.t_in_s.tolist(),
-                                              chunk.t_out_s.tolist(), chunk.vehicle.tolist(),
-                                              strict=True)
+        f"{link_ids[link]},{t_in:.0f},{t_out:.0f},{names[vehicle]},{ids[nxt]}"
+        for link, t_in, t_out, vehicle, nxt in zip(
+            chunk.link.tolist(), chunk.t_in_s.tolist(), chunk.t_out_s.tolist(),
+            chunk.vehicle.tolist(), chunk.next_link.tolist(), strict=True)
     ]  # fmt: skip
     if not lines:
         return
@@ -206,7 +267,7 @@ def read_traversals(path: Path, link_index: Mapping[str, int],
         pass  # the crash's unfinished member
     if rows and tuple(rows[0]) == TRAVERSAL_COLUMNS:
         rows = rows[1:]
-    rows = [r for r in rows if len(r) == 4 and r[0] in link_index]
+    rows = [r for r in rows if len(r) == len(TRAVERSAL_COLUMNS) and r[0] in link_index]
     if not rows:
         return Traversals.empty()
     return Traversals(
@@ -214,6 +275,7 @@ def read_traversals(path: Path, link_index: Mapping[str, int],
         np.fromiter((float(r[1]) for r in rows), np.float64, len(rows)),
         np.fromiter((float(r[2]) for r in rows), np.float64, len(rows)),
         np.fromiter((fleet_index.get(r[3], BACKGROUND) for r in rows), np.int64, len(rows)),
+        np.fromiter((link_index.get(r[4], -1) for r in rows), np.int64, len(rows)),
     )
 
 
@@ -226,7 +288,7 @@ def fleet_traversals(path: Path) -> dict[str, list[tuple[str, float, float]]] | 
     try:
         with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
             for row in csv.reader(stream):
-                if len(row) == 4 and row[3] and row[3] != "vehicle":
+                if len(row) == len(TRAVERSAL_COLUMNS) and row[3] and row[3] != "vehicle":
                     out.setdefault(row[3], []).append((row[0], float(row[1]), float(row[2])))
     except (EOFError, gzip.BadGzipFile):
         pass  # a crash's unfinished member
