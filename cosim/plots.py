@@ -278,3 +278,40 @@ def plot_comparison(
         ax.set_title(title)
     fig.tight_layout()
     return fig, axes
+
+
+def plot_plan_adherence(
+    planned_ride_s: Sequence[float], realized_ride_s: Sequence[float],
+    planned_wait_s: Sequence[float], realized_wait_s: Sequence[float],
+) -> tuple[Figure, Any]:  # fmt: skip
+    """Planned against realized: the ride time of solo rides (in the last plan before
+    the pickup), and every served customer's wait."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for ax, (planned, realized, what) in zip(axes, (
+        (planned_ride_s, realized_ride_s, "ride time of solo rides (s)"),
+        (planned_wait_s, realized_wait_s, "wait (s)"),
+    ), strict=True):  # fmt: skip
+        plan, real = np.asarray(planned, float), np.asarray(realized, float)
+        ax.scatter(plan, real, s=4, alpha=0.4, color="tab:blue")
+        top = float(max(plan.max(initial=1.0), real.max(initial=1.0)))
+        ax.plot([0, top], [0, top], "k-", lw=0.8, label="as planned")
+        ax.set_xlabel(f"planned {what}")
+        ax.set_ylabel(f"realized {what}")
+        ax.legend(loc="upper left")
+    fig.tight_layout()
+    return fig, axes
+
+
+def plot_time_lost(graph: LinkGraph, lost_h: np.ndarray) -> tuple[Figure, Axes]:
+    """Map of the customer-hours lost on each link (ride time over free-flow time)."""
+    fig, ax = _figure(None, (9, 9))
+    _network_backdrop(graph, ax)
+    keep = [i for i, shape in enumerate(graph.shapes) if len(shape) >= 2 and lost_h[i] > 0]
+    if keep:
+        lines = LineCollection([graph.shapes[i] for i in keep], array=lost_h[keep],
+                               cmap="inferno_r", linewidths=1.0 + 3.0 * lost_h[keep]
+                               / max(float(lost_h.max()), 1e-9))  # fmt: skip
+        ax.add_collection(lines)
+        fig.colorbar(lines, ax=ax, label="customer-hours over free flow", shrink=0.7)
+    ax.set_title(f"where riders lost time: {lost_h.sum():.1f} customer-hours in all")
+    return fig, ax

@@ -8,6 +8,7 @@ the previous version or the whole new one.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,8 @@ def write_results(
     write_csv_atomic(out_dir / "requests.csv", REQUEST_COLUMNS, [o.row() for o in results])
     write_csv_atomic(out_dir / "epochs.csv", EPOCH_COLUMNS, [epoch_row(e) for e in run.epochs])
     if figures:
-        _figures(out_dir, run, results, max_wait_s=max_wait_s, max_delay_s=max_delay_s)
+        _figures(out_dir, run, results, max_wait_s=max_wait_s, max_delay_s=max_delay_s,
+                 traversals=traversals)  # fmt: skip
     write_json_atomic(out_dir / "summary.json", summary)  # last: it says the run is written
     return run, summary
 
@@ -92,7 +94,7 @@ def realized_direct_s(out_dir: Path, run: RunEvents) -> dict[str, float] | None:
 
 def _figures(
     out_dir: Path, run: RunEvents, results: list[Outcome], *, max_wait_s: float,
-    max_delay_s: float,
+    max_delay_s: float, traversals: Mapping[str, Sequence[tuple[str, float, float]]] | None,
 ) -> None:  # fmt: skip
     from cosim import plots
 
@@ -101,9 +103,46 @@ def _figures(
         results, run.log, [e.t for e in run.epochs], [e.occupancy for e in run.epochs],
         max_wait_s=max_wait_s, max_delay_s=max_delay_s,
     )  # fmt: skip
+    served = [o for o in results if o.status == "served"]
+    rides = [(run.adherence.rides[o.request_id], o) for o in served
+             if o.request_id in run.adherence.rides]  # fmt: skip
+    solo = [(r.ride_s, o.t_dropoff - o.t_pickup) for r, o in rides if r.solo and r.ride_s > 0]
+    picks = [(r.pickup_s - o.t_request, o.wait_s) for r, o in rides if r.pickup_s == r.pickup_s]
+    if solo and picks:
+        drawings["plan_adherence.png"] = plots.plot_plan_adherence(
+            [a for a, _ in solo], [b for _, b in solo], [a for a, _ in picks],
+            [b for _, b in picks],
+        )  # fmt: skip
+    lost = _time_lost_h(run, served, traversals)
+    if lost is not None:
+        drawings["time_lost.png"] = plots.plot_time_lost(*lost)
     for name, (fig, _) in drawings.items():
         with atomic_path(folder / name) as tmp:
             fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
+
+
+def _time_lost_h(
+    run: RunEvents, served: Sequence[Outcome],
+    traversals: Mapping[str, Sequence[tuple[str, float, float]]] | None,
+) -> tuple[Any, Any] | None:
+    """The network and, per link, the customer-hours spent riding on it beyond its
+    free-flow time (a link driven with three on board counts three times)."""
+    from cosim.adherence import BOUNDARY_S
+    from cosim.graph import load_link_graph
+
+    if not traversals or run.started is None or not Path(run.started.network).exists():
+        return None
+    graph = load_link_graph(run.started.network)
+    index = {lid: i for i, lid in enumerate(graph.link_ids)}
+    free_s = graph.link_time_s(meso=True)
+    lost = np.zeros(graph.n_links)
+    for o in served:
+        for link, t_in, t_out in traversals.get(o.vehicle, ()):
+            k = index.get(link)
+            inside = t_out >= o.t_pickup - BOUNDARY_S and t_in <= o.t_dropoff + BOUNDARY_S
+            if k is not None and t_out == t_out and inside:
+                lost[k] += max(t_out - t_in - free_s[k], 0.0)
+    return graph, lost / 3600.0
 
 
 def clear_results(out_dir: Path) -> None:

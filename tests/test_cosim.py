@@ -73,7 +73,8 @@ def test_files_and_accounting(reactive_run: Path) -> None:
     assert summary["requests_served"] >= 0.6 * summary["requests_total"]
     with open(reactive_run / "epochs.csv", newline="") as stream:
         assert next(csv.reader(stream)) == EPOCH_COLUMNS
-    for name in ("customers_per_vehicle", "distance_per_customer", "wait_ontime_hist"):
+    for name in ("customers_per_vehicle", "distance_per_customer", "wait_ontime_hist",
+                 "plan_adherence", "time_lost"):
         assert (reactive_run / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert load_config(reactive_run / "config.toml").dispatch.policy == "reactive"
 
