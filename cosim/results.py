@@ -116,9 +116,12 @@ def _figures(
     lost = _time_lost_h(run, served, traversals)
     if lost is not None:
         drawings["time_lost.png"] = plots.plot_time_lost(*lost)
+    import matplotlib.pyplot as plt
+
     for name, (fig, _) in drawings.items():
         with atomic_path(folder / name) as tmp:
             fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
+        plt.close(fig)  # a process that writes many runs' results keeps none of them
 
 
 def _time_lost_h(

@@ -67,3 +67,15 @@ def test_an_oracle_run_plans_on_its_reference_runs_link_times(
     stamp = path.stat().st_mtime_ns
     again = run_supervised(config, tmp_path / "b", progress=False)
     assert again.exit_status == 0 and path.stat().st_mtime_ns == stamp  # cached
+
+
+def test_a_predictive_run_learns_from_another_seed(small_town: Path, tmp_path: Path) -> None:
+    config = town_config(small_town, **{"dispatch.travel_times": "predictive",
+                                        "sim.duration_s": 300, "sim.drain_s": 300})  # fmt: skip
+    outcome = run_supervised(config, tmp_path, progress=False)
+    assert outcome.exit_status == 0, outcome.message
+    training = json.loads((profile_path(config).parent / "run" / "summary.json").read_text())
+    assert training["seed"] == config.sim.seed + TRAINING_SEED_OFFSET
+    assert training["travel_times"] == "dynamic"
+    assert outcome.summary["travel_times"] == "predictive"
+    assert outcome.summary["requests_unfinished"] == 0 or outcome.summary["drain_simulated_s"] > 0
