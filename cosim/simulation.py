@@ -188,7 +188,7 @@ class EpochLoop:
             self.truth if disp.travel_times == "dynamic" else TravelTimeOracle(graph, meso=True)
         )
         self.profile = None  # what oracle and predictive plan on (cosim.forecast)
-        if disp.travel_times in PROFILE_MODES:
+        if disp.travel_times in PROFILE_MODES and not spec.builtin:
             self.profile = load_profile(profile_path(cfg), graph)
         policy = None if spec.builtin else self._policy(demand, spec)
         options = fleet_run_options(

@@ -81,12 +81,16 @@ def run_supervised(
 ) -> RunOutcome:  # fmt: skip
     """One co-simulation in a supervised child; the outputs are written whatever
     becomes of it (see the module docstring)."""
+    from cosim.dispatch.registry import policy_spec
     from cosim.forecast import PROFILE_MODES, ensure_profile
     from cosim.results import clear_results, replay, write_results
 
-    if config.dispatch.travel_times in PROFILE_MODES:  # its reference run comes first
+    # Its reference run comes first (SUMO's own dispatchers plan on nothing of ours).
+    if config.dispatch.travel_times in PROFILE_MODES and not policy_spec(
+        config.dispatch.policy
+    ).builtin:
         def reference(cfg: Config, where: Path) -> int:
-            if progress:
+            if progress and sys.stderr.isatty():
                 print(f"cosim: the {config.dispatch.travel_times} mode's reference run "
                       f"(sim.seed = {cfg.sim.seed}, cached) goes first, into {where}",
                       file=sys.stderr)  # fmt: skip

@@ -33,6 +33,8 @@ def town_config(small_town: Path, **overrides: object):
         "network.path": str(small_town), "demand.trips_per_hour": 6000, "demand.mod_share": 0.02,
         "traffic.background_scale": 0.3, "traffic.warmup_s": 120, "fleet.size": 4,
         "fleet.capacity": CAPACITY, "dispatch.policy": "reactive",
+        # the default (predictive) runs a training run first: covered in test_forecast
+        "dispatch.travel_times": "dynamic",
         "sim.begin_s": 61320, "sim.duration_s": 900,
     } | overrides  # fmt: skip
     return load_config(None, [f"{k}={v}" for k, v in sets.items()])
