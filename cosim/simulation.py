@@ -18,16 +18,22 @@ announced by a `phase` event, so a crash names the last one):
 4. **repair**: committed requests of a taxi that left SUMO get a new person
    and go back to the pool; a customer who left with the taxi is rejected;
    a taxi that passed a stop it still owes is sent through its stops again;
-5. **oracle**: `travel_times = "dynamic"` plans on SUMO's current smoothed
-   speeds; `"static"` (the paper's assumption) on the smoothed speeds at the
-   end of the warm-up, never updated;
+5. **oracle** (done within the read): `travel_times = "dynamic"` plans on the
+   live link times, turn delays included; `"static"` (the paper's
+   assumption) on the smoothed speeds at the end of the warm-up, never
+   updated; `"predictive"` and `"oracle"` on the times 240 s ahead
+   (`cosim.forecast`);
 6. **snapshot**: vehicles with their passengers and committed requests, and
    the pool;
 7. **policy**: plans, rejections and the epoch record;
 8. **apply**: each plan with new pickups goes to SUMO (`dispatchTaxi`) unless a
-   guard finds it unsafe; a refusal is a fault and its requests stay in the
-   pool; a rejected request's person leaves SUMO;
+   guard finds it unsafe, and the taxi is set on the planner's route through
+   its stops (`dispatch.follow_plan`); a refusal is a fault and its requests
+   stay in the pool; a rejected request's person leaves SUMO;
 9. **emit**: the epoch's record.
+
+Requests arrive for `sim.duration_s`; then the epochs go on without new ones
+(the drain) until none is open, for at most `sim.drain_s`.
 
 Every change of a request's state is an event (`cosim.events`), written to
 events.jsonl and applied to the loop's ledger (`cosim.ledger`) in one step:
