@@ -85,7 +85,9 @@ class DispatchConfig:
     max_delay_s: float = 240.0
     reject_after_s: float = 300.0
     w_r: float = 1.0
-    travel_times: str = "dynamic"  # "static", "predictive" or "oracle" (cosim.forecast)
+    # "predictive" (the best of the modes a fleet could have: README, "Travel times"),
+    # "dynamic", "static" (the paper's) or "oracle" (the limit): cosim.forecast
+    travel_times: str = "predictive"
     # Taxis drive the planner's route through their stops (SUMO routes them otherwise, on
     # its own static travel times).
     follow_plan: bool = True
