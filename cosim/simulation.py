@@ -171,7 +171,7 @@ class EpochLoop:
         graph = demand.graph
         self.emit(Started(
             begin, begin, end, disp.epoch_s, cfg.fleet.size, cfg.fleet.capacity, disp.policy,
-            disp.travel_times, str(demand.net_path), sim.seed, sim.drain_s,
+            disp.travel_times, str(Path(demand.net_path).resolve()), sim.seed, sim.drain_s,
         ))  # fmt: skip
         req = demand.requests
         order = sorted(
