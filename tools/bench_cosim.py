@@ -1,7 +1,9 @@
 """The default co-simulation against SUMO's greedyShared dispatcher; one JSON line per run.
 
 Runs, each as `cosim run` in a fresh process: the default scenario (DESIGN.md
-section 3: dpgmm policy, dynamic travel times, 30 simulated minutes), then ours
+section 3: dpgmm policy, the default travel-time mode, 30 simulated minutes and
+the drain; a predictive run's training run is cached and, if absent, runs first
+and counts in `process_wall_s` only), then ours
 and SUMO's greedyShared on the same scenario over a shorter horizon
 (`--peer-duration-s`, default 600 s), since SUMO's dispatchers are slow at
 this scale (DESIGN.md 4b). The peer line carries the wall-time ratio against
@@ -34,7 +36,8 @@ def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
     if done.returncode != 0:
         raise SystemExit(f"{label}: cosim run failed ({done.returncode}): {done.stderr[-500:]}")
     summary = json.loads((out / "summary.json").read_text())
-    line = {"run": label, "policy": summary["policy"]} | {k: summary.get(k) for k in KEYS}
+    line = {"run": label, "policy": summary["policy"], "travel_times": summary["travel_times"]}
+    line |= {k: summary.get(k) for k in KEYS}
     line["real_time_factor"] = round(summary["sim_time_s"] / summary["wall_time_s"], 2)
     # The whole command, interpreter start-up and the supervised child included.
     line["process_wall_s"] = round(process_s, 2)
