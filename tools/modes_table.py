@@ -1,7 +1,8 @@
 """Compare finished runs by travel-time mode over seeds: a Markdown table and one JSON line.
 
-Reads each RUN_DIR's summary.json, groups the runs by `travel_times` (and policy,
-if they differ) and reports per group the mean and 95% t-interval over seeds of
+Reads each RUN_DIR's summary.json, groups the runs by policy and `travel_times`
+(and whether the taxis drove SUMO's routes, `dispatch.follow_plan = false`), and
+reports per group the mean and 95% t-interval over seeds of
 on-time share, served share, solo ride ratio p90 and route match, each seed's
 on-time, and the paired difference in on-time between every pair of groups
 over the seeds both have.
@@ -31,6 +32,18 @@ def interval(values: list[float]) -> tuple[float, float]:
     return float(a.mean()), float(stats.t.ppf(0.975, a.size - 1) * a.std(ddof=1) / np.sqrt(a.size))
 
 
+def _follows_plan(run: Path) -> bool | None:
+    """The run's dispatch.follow_plan, from its config.toml (None if it has none)."""
+    import tomllib
+
+    try:
+        with open(run / "config.toml", "rb") as stream:
+            value = tomllib.load(stream).get("dispatch", {}).get("follow_plan")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    return value if isinstance(value, bool) else None
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -48,7 +61,10 @@ def main() -> int:
             return 2
         if s.get("status") != "complete":
             continue
-        groups.setdefault(f"{s['policy']}/{s['travel_times']}", {})[int(s["seed"])] = s
+        name = f"{s['policy']}/{s['travel_times']}"
+        if _follows_plan(run) is False:
+            name += " (SUMO's routes)"
+        groups.setdefault(name, {})[int(s["seed"])] = s
     out: dict[str, object] = {"groups": {}}
     print("| mode | seeds | on-time | served | solo ride ratio p90 | route match "
           "| on-time by seed |")
