@@ -95,7 +95,7 @@ class Dispatched(Event):
     repair: str = ""  # why the taxi was sent again through its own stops, if it was
     route: list[str] = field(default_factory=list)  # the planner's links through the stops
     follows_route: bool = False  # the taxi was set to drive `route` (else SUMO's own)
-    # Per new pickup, the planned time of its link, which `planned_s` takes off: the plan
+    # Per pickup in the plan, the planned time of its link, which `planned_s` takes off: the plan
     # reaches the end of the link that much later (where a direct time starts).
     pickup_link_s: dict[str, float] = field(default_factory=dict)
 

@@ -40,6 +40,7 @@ LOOKAHEAD_S = 240.0  # plans use the link times this far ahead (docs/method.md)
 ANOMALY_TAU_S = 150.0
 TRAINING_SEED_OFFSET = 100
 PROFILE_MODES = ("oracle", "predictive")
+PROFILE_VERSION = 2  # 1 counted the taxis' own traversals (their idle stops) in the profile
 
 
 def reference_config(config: Config) -> Config:
@@ -57,7 +58,9 @@ def reference_config(config: Config) -> Config:
 
 def profile_path(config: Config) -> Path:
     """Where the profile of `config`'s reference run is kept."""
-    return cache_dir() / "profiles" / reference_config(config).run_id() / "profile.npz"
+    # The version names how profiles are made: a change to it rebuilds them.
+    return (cache_dir() / f"profiles-v{PROFILE_VERSION}" / reference_config(config).run_id()
+            / "profile.npz")  # fmt: skip
 
 
 def ensure_profile(config: Config, run: Callable[[Config, Path], int]) -> Path:
@@ -89,7 +92,7 @@ def ensure_profile(config: Config, run: Callable[[Config, Path], int]) -> Path:
 def profile_of_run(out_dir: Path, graph: LinkGraph) -> LinkTimeProfile:
     """The realized profile of the finished run in `out_dir`."""
     index = {lid: i for i, lid in enumerate(graph.link_ids)}
-    traversals = read_traversals(out_dir / TRAVERSALS_FILE, index, {})
+    traversals = read_traversals(out_dir / TRAVERSALS_FILE, index)
     if not len(traversals):
         raise CosimError(f"{out_dir / TRAVERSALS_FILE}: no link traversals to learn from")
     return realized_profile(traversals, graph.link_time_s(meso=True),

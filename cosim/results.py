@@ -76,7 +76,7 @@ def realized_direct_s(out_dir: Path, run: RunEvents) -> dict[str, float] | None:
         return None
     graph = load_link_graph(run.started.network)
     index = {lid: i for i, lid in enumerate(graph.link_ids)}
-    traversals = read_traversals(path, index, {})
+    traversals = read_traversals(path, index)
     records = [r for r in run.ledger.records.values()
                if r.origin in index and r.destination in index]  # fmt: skip
     if not len(traversals) or not records:
@@ -142,9 +142,12 @@ def _time_lost_h(
     for o in served:
         for link, t_in, t_out in traversals.get(o.vehicle, ()):
             k = index.get(link)
-            inside = t_out >= o.t_pickup - BOUNDARY_S and t_in <= o.t_dropoff + BOUNDARY_S
-            if k is not None and t_out == t_out and inside:
-                lost[k] += max(t_out - t_in - free_s[k], 0.0)
+            if k is None or t_out != t_out:
+                continue
+            # Only the ride's part of it: a taxi idles at its last dropoff's link end.
+            start, stop = max(t_in, o.t_pickup - BOUNDARY_S), min(t_out, o.t_dropoff)
+            if stop > start:
+                lost[k] += max(stop - start - free_s[k], 0.0)
     return graph, lost / 3600.0
 
 

@@ -290,7 +290,7 @@ class EpochLoop:
                     continue
                 self._phase(t_end, k, "repair")
                 self._repair(kernel, taxis, t_end)
-                self._phase(t_end, k, "snapshot")  # the oracle phase is the read's set_speeds
+                self._phase(t_end, k, "snapshot")  # the oracle phase is done within the read
                 snapshot = self._snapshot(taxis, t_end)
                 self._phase(t_end, k, "policy")
                 result = policy(snapshot)
@@ -610,7 +610,7 @@ class EpochLoop:
                 continue
             # The plan's times are at the ends of the stops' links; SUMO picks up at the
             # start of the origin link, which it reaches that link's time earlier.
-            link_s = self.plan_oracle.link_time_s
+            link_s = self.plan_oracle.link_time_s * self.slowness.get(vid, 1.0)  # as planned
             planned = [float(s.t_s - (link_s[s.link] if s.kind == "pickup" else 0.0))
                        for s in plan.stops]  # fmt: skip
             ids = self.plan_oracle.graph.link_ids
@@ -618,6 +618,8 @@ class EpochLoop:
                      self._planned_route(self.link_index[by_id[vid].edge], plan.stops)]
             follows = self.config.dispatch.follow_plan and self._drive(
                 kernel, vid, route, reservations, t_s)  # fmt: skip
+            if follows is None:
+                continue  # SUMO took neither our route nor its own again: its requests wait
             self.emit(Dispatched(
                 t_s, vid, [s.request_id for s in plan.stops], list(plan.pickups), planned,
                 plan.rebalanced,
@@ -630,9 +632,10 @@ class EpochLoop:
         return skipped
 
     def _drive(self, kernel: SumoKernel, vid: str, route: list[str], reservations: list[str],
-               t_s: float) -> bool:  # fmt: skip
+               t_s: float) -> bool | None:  # fmt: skip
         """Make the dispatched taxi drive the planner's route; whether it does. Should SUMO
-        not keep its stops on it, the taxi is dispatched again on SUMO's own route."""
+        not keep its stops on it, the taxi is dispatched again on SUMO's own route; None
+        if SUMO refused that too (the repair phase then sees the stops it lacks)."""
         if not route or kernel.route_ahead(vid) == route:
             return bool(route)
         why = kernel.drive(vid, route)
@@ -642,6 +645,7 @@ class EpochLoop:
         error = kernel.dispatch(vid, reservations)  # SUMO's own route and stops again
         if error is not None:
             self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
+            return None
         return False
 
     def _planned_route(self, start: int, stops: Sequence[Stop]) -> list[int]:

@@ -54,6 +54,10 @@ def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
     back = read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})
     assert back.link.tolist() == [0, 1, 2] and back.vehicle.tolist() == [BACKGROUND, 0, BACKGROUND]
     assert back.duration_s.tolist() == [4.0, 7.0, 1.0]
+    # Read without naming the fleet, a taxi's row is still the fleet's (the ruler and the
+    # profiles leave those out: their time holds the taxis' stops).
+    unnamed = read_traversals(path, {"x": 0, "y": 1, "z": 2})
+    assert unnamed.vehicle.tolist()[1] != BACKGROUND and unnamed.vehicle.tolist()[0] == BACKGROUND
     whole = path.read_bytes()
     path.write_bytes(whole + gzip.compress(b"z,7,8,\n")[:10])  # a member cut short
     assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 3

@@ -59,8 +59,8 @@ def main() -> int:
         except ValueError as exc:
             print(f"modes_table: {run / 'summary.json'}: not JSON ({exc})", file=sys.stderr)
             return 2
-        if s.get("status") != "complete":
-            continue
+        if s.get("status") != "complete" or s.get("ontime_rate") is None:
+            continue  # a partial run, or one with nothing decided, says nothing here
         name = f"{s['policy']}/{s['travel_times']}"
         if _follows_plan(run) is False:
             name += " (SUMO's routes)"

@@ -410,6 +410,10 @@ def check_plans(v: Verdict, events: list[dict[str, Any]], max_delay_s: float) ->
         if e.get("repair") or not e.get("pickups"):
             continue
         stops, planned = list(e.get("stops", [])), [_json_num(t) for t in e.get("planned_s", [])]
+        where = f"{e.get('vehicle')} at t={e.get('t')}"
+        if len(stops) != len(planned):
+            v.fail("plans", f"{where}: {len(stops)} stops, {len(planned)} planned times")
+            continue
         # A pickup is planned at the start of its link; the plan's own clock (and the
         # direct time) runs from the link's end, that link's time later.
         seen: set[str] = set()
@@ -418,10 +422,6 @@ def check_plans(v: Verdict, events: list[dict[str, Any]], max_delay_s: float) ->
             if rid in link_s and rid not in seen and stops.count(rid) == 2:
                 planned[i] += float(link_s[rid])
             seen.add(rid)
-        where = f"{e.get('vehicle')} at t={e.get('t')}"
-        if len(stops) != len(planned):
-            v.fail("plans", f"{where}: {len(stops)} stops, {len(planned)} planned times")
-            continue
         back = [i for i in range(1, len(planned)) if planned[i] < planned[i - 1] - 1e-6]
         if back:
             v.fail("plans", f"{where}: planned time goes back at stop {back[0]}: {planned}")

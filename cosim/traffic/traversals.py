@@ -255,9 +255,12 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
 
 
 def read_traversals(path: Path, link_index: Mapping[str, int],
-                    fleet_index: Mapping[str, int]) -> Traversals:  # fmt: skip
+                    fleet_index: Mapping[str, int] | None = None) -> Traversals:  # fmt: skip
     """The traversals of `path` (as `append_traversals` writes it); a last member cut
-    short by a crash is dropped with whatever it held."""
+    short by a crash is dropped with whatever it held. A taxi's row is the fleet's
+    whether or not `fleet_index` names it (those it does not name are numbered after
+    the ones it does)."""
+    fleet = dict(fleet_index or {})
     rows: list[list[str]] = []
     try:
         with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
@@ -274,7 +277,8 @@ def read_traversals(path: Path, link_index: Mapping[str, int],
         np.fromiter((link_index[r[0]] for r in rows), np.int64, len(rows)),
         np.fromiter((float(r[1]) for r in rows), np.float64, len(rows)),
         np.fromiter((float(r[2]) for r in rows), np.float64, len(rows)),
-        np.fromiter((fleet_index.get(r[3], BACKGROUND) for r in rows), np.int64, len(rows)),
+        np.fromiter((BACKGROUND if not r[3] else fleet.setdefault(r[3], len(fleet))
+                     for r in rows), np.int64, len(rows)),
         np.fromiter((link_index.get(r[4], -1) for r in rows), np.int64, len(rows)),
     )
 
