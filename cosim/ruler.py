@@ -10,7 +10,8 @@ nobody entered takes the time of the nearest bins that saw traffic, up to
 A request's direct time is then the fastest time-dependent path from the
 start of its origin link at its request time to the end of its destination
 link, each link taken at the time the vehicle reaches it (a label-setting
-search: with FIFO link times it is exact). The same code scores every mode
+search: exact where link times are FIFO; the 60 s bins are not quite, at a
+bin's edge where the time drops). The same code scores every mode
 and policy, including SUMO's own dispatchers, so a better plan never moves
 the ruler.
 """
