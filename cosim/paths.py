@@ -242,6 +242,47 @@ class TravelTimeOracle:
 
 
 @njit(cache=True)
+def heap_pop(
+    heap_d: NDArray[np.float64], heap_v: NDArray[np.int64], size: int
+) -> tuple[float, int, int]:
+    """Take the smallest (key, node) off a binary heap of `size` entries; returns them
+    and the new size (the last entry moves to the root and sifts down)."""
+    d, u = heap_d[0], heap_v[0]
+    size -= 1
+    last_d, last_v = heap_d[size], heap_v[size]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+            c += 1
+        if heap_d[c] >= last_d:
+            break
+        heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
+        i = c
+    heap_d[i], heap_v[i] = last_d, last_v
+    return d, u, size
+
+
+@njit(cache=True)
+def heap_push(
+    heap_d: NDArray[np.float64], heap_v: NDArray[np.int64], size: int, d: float, v: int
+) -> int:
+    """Put (d, v) on a binary heap of `size` entries (sift up); returns the new size.
+    Searches use lazy deletion, so the arrays need one entry per arc, plus one."""
+    i = size
+    while i > 0:
+        parent = (i - 1) // 2
+        if heap_d[parent] <= d:
+            break
+        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
+        i = parent
+    heap_d[i], heap_v[i] = d, v
+    return size + 1
+
+
+@njit(cache=True)
 def _bounded_searches(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
     sources: NDArray[np.int64], limits: NDArray[np.float64], need_ptr: NDArray[np.int64],
@@ -267,21 +308,7 @@ def _bounded_searches(
                     wanted[need[j]] = True
                     left += 1
         while size and (left > 0 or not early):
-            d, u = heap_d[0], heap_v[0]
-            size -= 1  # pop: move the last entry to the root and sift it down
-            last_d, last_v = heap_d[size], heap_v[size]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                if c + 1 < size and heap_d[c + 1] < heap_d[c]:
-                    c += 1
-                if heap_d[c] >= last_d:
-                    break
-                heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
-                i = c
-            heap_d[i], heap_v[i] = last_d, last_v
+            d, u, size = heap_pop(heap_d, heap_v, size)
             if d > dist[u]:
                 continue
             if early and wanted[u]:
@@ -292,15 +319,7 @@ def _bounded_searches(
                 nd = d + data[e]
                 if nd < dist[v] and nd <= limit:
                     dist[v] = nd
-                    i = size  # push: sift up
-                    size += 1
-                    while i > 0:
-                        parent = (i - 1) // 2
-                        if heap_d[parent] <= nd:
-                            break
-                        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
-                        i = parent
-                    heap_d[i], heap_v[i] = nd, v
+                    size = heap_push(heap_d, heap_v, size, nd, v)
         if early:  # needed nodes beyond the limit were never settled
             for j in range(need_ptr[k], need_ptr[k + 1]):
                 wanted[need[j]] = False
@@ -324,21 +343,7 @@ def _path_search(
     size = 1
     found = source == target
     while size and not found:
-        d, u = heap_d[0], heap_v[0]
-        size -= 1
-        last_d, last_v = heap_d[size], heap_v[size]
-        i = 0
-        while True:
-            c = 2 * i + 1
-            if c >= size:
-                break
-            if c + 1 < size and heap_d[c + 1] < heap_d[c]:
-                c += 1
-            if heap_d[c] >= last_d:
-                break
-            heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
-            i = c
-        heap_d[i], heap_v[i] = last_d, last_v
+        d, u, size = heap_pop(heap_d, heap_v, size)
         if d > dist[u]:
             continue
         if u == target:
@@ -350,15 +355,7 @@ def _path_search(
             if nd < dist[v]:
                 dist[v] = nd
                 pred[v] = u
-                i = size
-                size += 1
-                while i > 0:
-                    parent = (i - 1) // 2
-                    if heap_d[parent] <= nd:
-                        break
-                    heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
-                    i = parent
-                heap_d[i], heap_v[i] = nd, v
+                size = heap_push(heap_d, heap_v, size, nd, v)
     if not found:
         return np.empty(0, np.int64)
     count = 1

@@ -50,31 +50,40 @@ def write_results(
     run = replay(out_dir) if run is None else run
     rides = personinfo_rides(out_dir / "sumo" / "personinfo.xml")
     traversals = fleet_traversals(out_dir / TRAVERSALS_FILE)
+    graph = _network_of(run)
+    direct_s = realized_direct_s(out_dir, run, graph) if graph is not None else None
     results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
                                      max_delay_s=max_delay_s, wall_time_s=wall_time_s,
                                      rides=rides, traversals=traversals,
-                                     direct_s=realized_direct_s(out_dir, run))  # fmt: skip
+                                     direct_s=direct_s)  # fmt: skip
     for kind, n in (extra_faults or {}).items():
         summary["faults"][kind] = summary["faults"].get(kind, 0) + n
     write_csv_atomic(out_dir / "requests.csv", REQUEST_COLUMNS, [o.row() for o in results])
     write_csv_atomic(out_dir / "epochs.csv", EPOCH_COLUMNS, [epoch_row(e) for e in run.epochs])
     if figures:
         _figures(out_dir, run, results, max_wait_s=max_wait_s, max_delay_s=max_delay_s,
-                 traversals=traversals)  # fmt: skip
+                 traversals=traversals, graph=graph)  # fmt: skip
     write_json_atomic(out_dir / "summary.json", summary)  # last: it says the run is written
     return run, summary
 
 
-def realized_direct_s(out_dir: Path, run: RunEvents) -> dict[str, float] | None:
-    """Each request's direct time over the link times SUMO realized in the run
-    (`cosim.ruler`); None without the run's network or traversal record."""
+def _network_of(run: RunEvents) -> Any:
+    """The run's link graph, or None if the run never said, or its network is gone."""
     from cosim.graph import load_link_graph
+
+    if run.started is None or not Path(run.started.network).exists():
+        return None
+    return load_link_graph(run.started.network)
+
+
+def realized_direct_s(out_dir: Path, run: RunEvents, graph: Any) -> dict[str, float] | None:
+    """Each request's direct time over the link times SUMO realized in the run on
+    `graph` (`cosim.ruler`); None without the run's traversal record."""
     from cosim.ruler import direct_times_s, realized_profile
 
     path = out_dir / TRAVERSALS_FILE
-    if run.started is None or not path.exists() or not Path(run.started.network).exists():
+    if not path.exists():
         return None
-    graph = load_link_graph(run.started.network)
     index = {lid: i for i, lid in enumerate(graph.link_ids)}
     traversals = read_traversals(path, index)
     records = [r for r in run.ledger.records.values()
@@ -95,6 +104,7 @@ def realized_direct_s(out_dir: Path, run: RunEvents) -> dict[str, float] | None:
 def _figures(
     out_dir: Path, run: RunEvents, results: list[Outcome], *, max_wait_s: float,
     max_delay_s: float, traversals: Mapping[str, Sequence[tuple[str, float, float]]] | None,
+    graph: Any,
 ) -> None:  # fmt: skip
     from cosim import plots
 
@@ -113,9 +123,9 @@ def _figures(
             [a for a, _ in solo], [b for _, b in solo], [a for a, _ in picks],
             [b for _, b in picks],
         )  # fmt: skip
-    lost = _time_lost_h(run, served, traversals)
-    if lost is not None:
-        drawings["time_lost.png"] = plots.plot_time_lost(*lost)
+    if traversals and graph is not None:
+        drawings["time_lost.png"] = plots.plot_time_lost(
+            graph, _time_lost_h(graph, served, traversals))
     import matplotlib.pyplot as plt
 
     for name, (fig, _) in drawings.items():
@@ -125,17 +135,13 @@ def _figures(
 
 
 def _time_lost_h(
-    run: RunEvents, served: Sequence[Outcome],
-    traversals: Mapping[str, Sequence[tuple[str, float, float]]] | None,
-) -> tuple[Any, Any] | None:
-    """The network and, per link, the customer-hours spent riding on it beyond its
-    free-flow time (a link driven with three on board counts three times)."""
+    graph: Any, served: Sequence[Outcome],
+    traversals: Mapping[str, Sequence[tuple[str, float, float]]],
+) -> Any:
+    """Per link, the customer-hours spent riding on it beyond its free-flow time (a
+    link driven with three on board counts three times)."""
     from cosim.adherence import BOUNDARY_S
-    from cosim.graph import load_link_graph
 
-    if not traversals or run.started is None or not Path(run.started.network).exists():
-        return None
-    graph = load_link_graph(run.started.network)
     index = {lid: i for i, lid in enumerate(graph.link_ids)}
     free_s = graph.link_time_s(meso=True)
     lost = np.zeros(graph.n_links)
@@ -148,7 +154,7 @@ def _time_lost_h(
             start, stop = max(t_in, o.t_pickup - BOUNDARY_S), min(t_out, o.t_dropoff)
             if stop > start:
                 lost[k] += max(stop - start - free_s[k], 0.0)
-    return graph, lost / 3600.0
+    return lost / 3600.0
 
 
 def clear_results(out_dir: Path) -> None:

@@ -25,6 +25,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from cosim.graph import LinkGraph
+from cosim.paths import heap_pop, heap_push
 from cosim.traffic.traversals import BACKGROUND, Traversals
 
 BIN_S = 60.0
@@ -109,21 +110,7 @@ def _td_search(
     heap_d[0], heap_v[0] = arrive[source], source
     size = 1
     while size:
-        d, u = heap_d[0], heap_v[0]
-        size -= 1
-        last_d, last_v = heap_d[size], heap_v[size]
-        i = 0
-        while True:
-            c = 2 * i + 1
-            if c >= size:
-                break
-            if c + 1 < size and heap_d[c + 1] < heap_d[c]:
-                c += 1
-            if heap_d[c] >= last_d:
-                break
-            heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
-            i = c
-        heap_d[i], heap_v[i] = last_d, last_v
+        d, u, size = heap_pop(heap_d, heap_v, size)
         if d > arrive[u]:
             continue
         if u == target:
@@ -133,13 +120,5 @@ def _td_search(
             nd = d + link_time(v, d)
             if nd < arrive[v]:
                 arrive[v] = nd
-                i = size
-                size += 1
-                while i > 0:
-                    parent = (i - 1) // 2
-                    if heap_d[parent] <= nd:
-                        break
-                    heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
-                    i = parent
-                heap_d[i], heap_v[i] = nd, v
+                size = heap_push(heap_d, heap_v, size, nd, v)
     return np.inf
