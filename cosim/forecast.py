@@ -9,10 +9,13 @@ profile learned from a training run of the same scenario with another seed
 
     F(t + h) = P(t + h) * (L(t) / P(t)) ** exp(-h / ANOMALY_TAU_S)
 
-per link: the live reading's departure from the profile fades as the
-horizon grows, and the profile carries the time of day (docs/method.md,
-"Link times ahead"). Both modes plan every epoch on one set of link times,
-those at `LOOKAHEAD_S` from now.
+per link, for h up to LOOKAHEAD_S (held there beyond): the live reading's
+departure from the profile fades as the horizon grows, and the profile
+carries the time of day (docs/method.md, "Link times ahead"). Both modes
+time each leg of a plan, and the route the taxi is sent on, with the link
+times of when each link is reached (time-dependent searches, `cosim.paths`);
+what needs one set of link times (rebalancing, a request's planned direct
+time, a leg without a deadline) takes those `LOOKAHEAD_S` from now.
 
 The runs behind a profile are ordinary `cosim run`s in `dynamic` mode,
 kept with their profile in the cache (like the routed background traffic)
@@ -29,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim._io import exclusive
 from cosim.config import Config
 from cosim.errors import CosimError
 from cosim.graph import LinkGraph
@@ -36,7 +40,7 @@ from cosim.ruler import LinkTimeProfile, realized_profile
 from cosim.traffic.background import cache_dir
 from cosim.traffic.traversals import TRAVERSALS_FILE, read_traversals
 
-LOOKAHEAD_S = 240.0  # plans use the link times this far ahead (docs/method.md)
+LOOKAHEAD_S = 240.0  # how far the forecast reaches; one set of times is taken there
 ANOMALY_TAU_S = 150.0
 TRAINING_SEED_OFFSET = 100
 PROFILE_MODES = ("oracle", "predictive")
@@ -69,6 +73,15 @@ def ensure_profile(config: Config, run: Callable[[Config, Path], int]) -> Path:
     path = profile_path(config)
     if path.exists():
         return path
+    # Runs of a sweep may want one reference at once: one runs it, the others wait for it.
+    with exclusive(path.with_suffix(".lock")):
+        if path.exists():
+            return path
+        _make_profile(config, path, run)
+    return path
+
+
+def _make_profile(config: Config, path: Path, run: Callable[[Config, Path], int]) -> None:
     reference = reference_config(config)
     out = path.parent / "run"
     status = run(reference, out)
@@ -86,7 +99,6 @@ def ensure_profile(config: Config, run: Callable[[Config, Path], int]) -> Path:
     np.savez_compressed(tmp, t0_s=profile.t0_s, bin_s=profile.bin_s, times_s=profile.times_s,
                         links=_links_digest(graph))  # fmt: skip
     tmp.replace(path)
-    return path
 
 
 def profile_of_run(out_dir: Path, graph: LinkGraph) -> LinkTimeProfile:
@@ -115,6 +127,22 @@ def forecast_s(live_s: NDArray[np.float64], profile: LinkTimeProfile, t_s: float
     now, ahead = profile.at(t_s), profile.at(t_s + horizon_s)
     weight = float(np.exp(-horizon_s / ANOMALY_TAU_S))
     return ahead * (np.asarray(live_s, np.float64) / now) ** weight
+
+
+def forecast_profile(live_s: NDArray[np.float64], profile: LinkTimeProfile, t_s: float, *,
+                     max_horizon_s: float = LOOKAHEAD_S) -> LinkTimeProfile:  # fmt: skip
+    """The forecast made at `t_s` for every bin of the profile, each bin at the horizon
+    of its middle: bins already begun take the live reading, and bins beyond
+    `max_horizon_s` hold the forecast at that horizon (farther ahead the training
+    run's own jams would stand in for this run's; docs/method.md)."""
+    n_bins = profile.times_s.shape[1]
+    mids = profile.t0_s + (np.arange(n_bins) + 0.5) * profile.bin_s
+    horizons = np.clip(mids - t_s, 0.0, max_horizon_s)
+    cols = np.clip(((t_s + horizons - profile.t0_s) // profile.bin_s).astype(np.int64),
+                   0, n_bins - 1)  # fmt: skip
+    anomaly = np.asarray(live_s, np.float64) / profile.at(t_s)
+    times = profile.times_s[:, cols] * anomaly[:, None] ** np.exp(-horizons / ANOMALY_TAU_S)
+    return LinkTimeProfile(profile.t0_s, profile.bin_s, times)
 
 
 def _links_digest(graph: LinkGraph) -> str:

@@ -65,6 +65,10 @@ class TravelTimeOracle:
         )
         self.speeds_mps: FloatArray = graph.speed_limit_mps
         self.link_time_s: FloatArray = graph.link_time_s(meso=meso)  # what the weights hold
+        # Time-dependent link times (`set_time_dependent`): none until set.
+        self._td_times = np.zeros((n, 0))
+        self._td_t0_s = 0.0
+        self._td_bin_s = 1.0
         self.set_speeds(speeds_mps)
 
     @property
@@ -100,6 +104,30 @@ class TravelTimeOracle:
         self.link_time_s = times.copy()
         self._set_weights(weights)
 
+    def set_time_dependent(
+        self, times_s: ArrayLike | None, *, t0_s: float = 0.0, bin_s: float = 60.0
+    ) -> None:
+        """Take links at the time they are reached in deadline searches (`to_links_within`
+        with `t_now_s`) and in `path` with `depart_s`: `times_s[link, k]` is the time on
+        the link of a vehicle entering it in [t0_s + k bin_s, t0_s + (k + 1) bin_s), the
+        first and last bins holding on beyond. Turn delays are not counted there; every
+        other query keeps the static weights. None goes back to static searches."""
+        if times_s is None:
+            self._td_times = np.zeros((self.n_links, 0))
+            return
+        times = np.ascontiguousarray(times_s, dtype=np.float64)
+        if (times.ndim != 2 or times.shape[0] != self.n_links or times.shape[1] == 0
+                or not np.all(times >= 0) or np.isinf(times).any()):  # fmt: skip
+            raise ValueError(f"expected ({self.n_links}, n_bins) finite non-negative link times")
+        if not bin_s > 0:
+            raise ValueError("bin_s must be > 0")
+        self._td_times, self._td_t0_s, self._td_bin_s = times, float(t0_s), float(bin_s)
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether deadline searches and timed paths take links at the time reached."""
+        return self._td_times.shape[1] > 0
+
     def arcs_from(self, link: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """The links after `link` and the weights of the arcs to them."""
         m = self._forward
@@ -131,13 +159,21 @@ class TravelTimeOracle:
 
     def to_links_within(
         self, targets: ArrayLike, limits_s: ArrayLike,
-        needed: Sequence[ArrayLike] | None = None,
+        needed: Sequence[ArrayLike] | None = None, *, t_now_s: float | None = None,
     ) -> FloatArray:  # fmt: skip
         """Like `to_links`, with a limit per target (compiled binary-heap Dijkstra).
 
         With `needed` (per target, the source links whose times matter), a search
         stops as soon as all of those are settled: the row is then exact for them,
         and for any link no farther away, but inf may stand for "not searched".
+
+        With `t_now_s` and time-dependent link times, each target's limit is a
+        deadline, t_now_s + limit, and a source's time is that deadline minus the
+        latest time one may leave the source and still reach the end of the target
+        by it (a backward search, exact on the binned times: the latest entry into
+        a link is monotone in the latest exit, FIFO or not). A leg is so timed as
+        if driven to arrive at its deadline: exact where feasibility is decided.
+        A target without a deadline (an infinite limit) keeps the static weights.
         """
         idx = self._indices(targets)
         limits = np.broadcast_to(np.asarray(limits_s, dtype=np.float64), idx.shape)
@@ -152,8 +188,13 @@ class TravelTimeOracle:
             flat = np.concatenate(parts) if parts else np.zeros(0, np.int64)
             early = True
         m = self._reverse
-        return _bounded_searches(m.indptr, m.indices, m.data, idx,
-                                 np.ascontiguousarray(limits), ptr, flat, early)  # fmt: skip
+        limits = np.ascontiguousarray(limits)
+        timed = t_now_s is not None and self.time_dependent
+        times = self._td_times if timed else np.zeros((self.n_links, 0))
+        deadlines = limits + (float(t_now_s) if t_now_s is not None else 0.0)
+        return _bounded_searches(m.indptr, m.indices, m.data, times, self._td_t0_s,
+                                 self._td_bin_s, idx, limits, deadlines, ptr, flat,
+                                 early)  # fmt: skip
 
     def between(
         self, sources: ArrayLike, targets: ArrayLike, *, limit_s: float = np.inf
@@ -165,12 +206,23 @@ class TravelTimeOracle:
             return self.from_links(src, limit_s=limit_s)[:, dst]
         return self.to_links(dst, limit_s=limit_s)[:, src].T
 
-    def path(self, source: int, target: int) -> list[int]:
+    def path(self, source: int, target: int, *, depart_s: float | None = None) -> list[int]:
         """The links of a fastest path from `source` to `target`, both included
-        ([source] when they are the same link); [] if `target` is unreachable."""
+        ([source] when they are the same link); [] if `target` is unreachable. With
+        `depart_s` and time-dependent link times, leaving the end of `source` then."""
+        return self.timed_path(source, target, depart_s=depart_s)[0]
+
+    def timed_path(
+        self, source: int, target: int, *, depart_s: float | None = None
+    ) -> tuple[list[int], float]:
+        """`path` and the time it reaches the end of `target` (from `depart_s`, or 0)."""
         m = self._forward
-        out = _path_search(m.indptr, m.indices, m.data, int(source), int(target))
-        return [int(x) for x in out]
+        timed = depart_s is not None and self.time_dependent
+        times = self._td_times if timed else np.zeros((self.n_links, 0))
+        start = float(depart_s) if depart_s is not None else 0.0
+        arrive, out = path_search(m.indptr, m.indices, m.data, times, self._td_t0_s,
+                                   self._td_bin_s, int(source), int(target), start)  # fmt: skip
+        return [int(x) for x in out], float(arrive)
 
     def loop_path(self, link: int) -> list[int]:
         """The links of the fastest way from the end of `link` round to its end again
@@ -283,13 +335,40 @@ def heap_push(
 
 
 @njit(cache=True)
+def binned_time_s(times: FloatArray, t0: float, bin_s: float, link: int, t: float) -> float:
+    """The time on `link` of a vehicle entering at `t` (`set_time_dependent`'s bins)."""
+    k = min(max(int((t - t0) // bin_s), 0), times.shape[1] - 1)
+    return times[link, k]
+
+
+@njit(cache=True)
+def _latest_entry_s(times: FloatArray, t0: float, bin_s: float, link: int,
+                    leave_by: float) -> float:  # fmt: skip
+    """The latest time one may enter `link` and leave it by `leave_by` (binned times:
+    the latest bin whose time still fits, capped at that bin's end)."""
+    last = times.shape[1] - 1
+    k = min(max(int((leave_by - t0) // bin_s), 0), last)
+    while True:
+        enter = leave_by - times[link, k]
+        if k == 0 or enter >= t0 + k * bin_s:
+            return enter if k == last else min(enter, t0 + (k + 1) * bin_s)
+        k -= 1
+
+
+@njit(cache=True)
 def _bounded_searches(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
-    sources: NDArray[np.int64], limits: NDArray[np.float64], need_ptr: NDArray[np.int64],
+    times: FloatArray, t0: float, bin_s: float, sources: NDArray[np.int64],
+    limits: NDArray[np.float64], deadlines: NDArray[np.float64], need_ptr: NDArray[np.int64],
     need: NDArray[np.int64], early: bool,
 ) -> FloatArray:  # fmt: skip
     """One Dijkstra per source on the CSR graph, not beyond its limit (inf there); with
-    `early`, each stops once its `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled."""
+    `early`, each stops once its `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled.
+    With binned `times` (a reverse graph), the links are timed to reach the source by
+    its deadline (`TravelTimeOracle.to_links_within`) instead of by `data`, where that
+    deadline is finite."""
+    timed = times.shape[1] > 0
+    via = 0.0
     n = indptr.size - 1
     out = np.full((sources.size, n), np.inf)
     wanted = np.zeros(n, np.bool_)
@@ -298,6 +377,7 @@ def _bounded_searches(
     for k in range(sources.size):
         dist = out[k]
         limit = limits[k]
+        deadline = deadlines[k]
         dist[sources[k]] = 0.0
         heap_d[0], heap_v[0] = 0.0, sources[k]
         size = 1
@@ -314,9 +394,11 @@ def _bounded_searches(
             if early and wanted[u]:
                 wanted[u] = False
                 left -= 1
+            if timed and deadline < np.inf:  # arcs into u cost u's time, left on time
+                via = deadline - _latest_entry_s(times, t0, bin_s, u, deadline - d)
             for e in range(indptr[u], indptr[u + 1]):
                 v = indices[e]
-                nd = d + data[e]
+                nd = via if timed and deadline < np.inf else d + data[e]
                 if nd < dist[v] and nd <= limit:
                     dist[v] = nd
                     size = heap_push(heap_d, heap_v, size, nd, v)
@@ -327,19 +409,23 @@ def _bounded_searches(
 
 
 @njit(cache=True)
-def _path_search(
-    indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
-    source: int, target: int,
-) -> NDArray[np.int64]:  # fmt: skip
-    """Dijkstra from `source` until `target` is settled; the path's nodes in order
-    (empty if unreachable)."""
+def path_search(
+    indptr: NDArray[np.int64] | NDArray[np.int32], indices: NDArray[np.int64] | NDArray[np.int32],
+    data: NDArray[np.float64], times: FloatArray, t0: float, bin_s: float, source: int,
+    target: int, start: float,
+) -> tuple[float, NDArray[np.int64]]:  # fmt: skip
+    """Dijkstra from the end of `source` at `start` until `target` is settled; the
+    arrival at the end of `target` and the path's nodes in order (inf and empty if
+    unreachable). With binned `times`, each link takes its time when entered (a
+    label-setting search: exact where the times are FIFO), else the arc's `data`."""
     n = indptr.size - 1
+    timed = times.shape[1] > 0
     dist = np.full(n, np.inf)
     pred = np.full(n, -1, np.int64)
-    heap_d = np.empty(data.size + 1, np.float64)
-    heap_v = np.empty(data.size + 1, np.int64)
-    dist[source] = 0.0
-    heap_d[0], heap_v[0] = 0.0, source
+    heap_d = np.empty(indices.size + 1, np.float64)
+    heap_v = np.empty(indices.size + 1, np.int64)
+    dist[source] = start
+    heap_d[0], heap_v[0] = start, source
     size = 1
     found = source == target
     while size and not found:
@@ -351,13 +437,13 @@ def _path_search(
             break
         for e in range(indptr[u], indptr[u + 1]):
             v = indices[e]
-            nd = d + data[e]
+            nd = d + (binned_time_s(times, t0, bin_s, v, d) if timed else data[e])
             if nd < dist[v]:
                 dist[v] = nd
                 pred[v] = u
                 size = heap_push(heap_d, heap_v, size, nd, v)
     if not found:
-        return np.empty(0, np.int64)
+        return np.inf, np.empty(0, np.int64)
     count = 1
     v = target
     while v != source:
@@ -368,7 +454,7 @@ def _path_search(
     for k in range(count - 1, -1, -1):
         out[k] = v
         v = pred[v]
-    return out
+    return dist[target], out
 
 
 _WORKER_GRAPH: sp.csr_matrix | None = None

@@ -21,11 +21,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from cosim.graph import LinkGraph
-from cosim.paths import heap_pop, heap_push
+from cosim.paths import binned_time_s, path_search
 from cosim.traffic.traversals import BACKGROUND, Traversals
 
 BIN_S = 60.0
@@ -83,42 +82,11 @@ def direct_times_s(
     origins = np.asarray(origins, np.int64)
     out = np.empty(origins.size)
     times = np.ascontiguousarray(profile.times_s)
+    t0, bin_s, none = profile.t0_s, profile.bin_s, np.zeros(0)
     for k in range(origins.size):
-        out[k] = _td_search(graph.indptr, graph.indices, times, profile.t0_s, profile.bin_s,
-                            int(origins[k]), int(destinations[k]),
-                            float(t_request_s[k])) - float(t_request_s[k])  # fmt: skip
+        o, t = int(origins[k]), float(t_request_s[k])
+        leave_s = t + binned_time_s(times, t0, bin_s, o, t)  # the origin link is ridden too
+        arrive_s, _ = path_search(graph.indptr, graph.indices, none, times, t0, bin_s,
+                                   o, int(destinations[k]), leave_s)  # fmt: skip
+        out[k] = arrive_s - t
     return out
-
-
-@njit(cache=True)
-def _td_search(
-    indptr: NDArray[np.int64], indices: NDArray[np.int64], times: NDArray[np.float64],
-    t0: float, bin_s: float, source: int, target: int, t_start: float,
-) -> float:  # fmt: skip
-    """Earliest arrival at the end of `target`, entering `source` at `t_start`."""
-    n, n_bins = times.shape
-
-    def link_time(link: int, t: float) -> float:
-        k = int((t - t0) // bin_s)
-        k = min(max(k, 0), n_bins - 1)
-        return times[link, k]
-
-    arrive = np.full(n, np.inf)
-    heap_d = np.empty(indices.size + 1, np.float64)
-    heap_v = np.empty(indices.size + 1, np.int64)
-    arrive[source] = t_start + link_time(source, t_start)
-    heap_d[0], heap_v[0] = arrive[source], source
-    size = 1
-    while size:
-        d, u, size = heap_pop(heap_d, heap_v, size)
-        if d > arrive[u]:
-            continue
-        if u == target:
-            return d
-        for e in range(indptr[u], indptr[u + 1]):
-            v = indices[e]
-            nd = d + link_time(v, d)
-            if nd < arrive[v]:
-                arrive[v] = nd
-                size = heap_push(heap_d, heap_v, size, nd, v)
-    return np.inf

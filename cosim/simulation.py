@@ -81,7 +81,13 @@ from cosim.events import (
     Skipped,
     Started,
 )
-from cosim.forecast import LOOKAHEAD_S, PROFILE_MODES, forecast_s, load_profile, profile_path
+from cosim.forecast import (
+    LOOKAHEAD_S,
+    PROFILE_MODES,
+    forecast_profile,
+    load_profile,
+    profile_path,
+)
 from cosim.ledger import Ledger, Record, State
 from cosim.paths import TravelTimeOracle
 from cosim.traffic.background import routed_background
@@ -368,10 +374,13 @@ class EpochLoop:
                                    waiting, window_s=self.window_s)  # fmt: skip
         self.truth.set_link_times(live_s, turn_delay_s=turn_s)
         mode = self.config.dispatch.travel_times
-        if self.profile is not None and mode == "oracle":
-            self.plan_oracle.set_link_times(self.profile.at(t_s + LOOKAHEAD_S))
-        elif self.profile is not None:
-            self.plan_oracle.set_link_times(forecast_s(live_s, self.profile, t_s, LOOKAHEAD_S))
+        if self.profile is None:
+            return
+        # Legs and routes take each link when it is reached; the rest, LOOKAHEAD_S ahead.
+        ahead = (self.profile if mode == "oracle"
+                 else forecast_profile(live_s, self.profile, t_s))  # fmt: skip
+        self.plan_oracle.set_time_dependent(ahead.times_s, t0_s=ahead.t0_s, bin_s=ahead.bin_s)
+        self.plan_oracle.set_link_times(ahead.at(t_s + LOOKAHEAD_S))
 
     def _policy(self, demand: Any, spec: PolicySpec) -> Any:
         from cosim.demand.od import training_q
@@ -614,8 +623,12 @@ class EpochLoop:
             planned = [float(s.t_s - (link_s[s.link] if s.kind == "pickup" else 0.0))
                        for s in plan.stops]  # fmt: skip
             ids = self.plan_oracle.graph.link_ids
-            route = [ids[link] for link in
-                     self._planned_route(self.link_index[by_id[vid].edge], plan.stops)]
+            route = [
+                ids[link]
+                for link in self._planned_route(
+                    self.link_index[by_id[vid].edge], plan.stops, depart_s=t_s
+                )
+            ]
             follows = self.config.dispatch.follow_plan and self._drive(
                 kernel, vid, route, reservations, t_s)  # fmt: skip
             if follows is None:
@@ -648,19 +661,23 @@ class EpochLoop:
             return None
         return False
 
-    def _planned_route(self, start: int, stops: Sequence[Stop]) -> list[int]:
+    def _planned_route(self, start: int, stops: Sequence[Stop], *, depart_s: float) -> list[int]:
         """The planner's links from the taxi's link through its stops' links, in order,
-        each leg fastest under the plan's link times. A stop on the link the route is on
-        adds none, but a pickup there (the customer waits at the link's start, which the
-        taxi has passed) goes round the loop back to it, as the planner's legs do."""
+        each leg fastest under the plan's link times (time-dependent ones taken when each
+        link is reached, from `depart_s` on). A stop on the link the route is on adds
+        none, but a pickup there (the customer waits at the link's start, which the taxi
+        has passed) goes round the loop back to it, as the planner's legs do."""
         route = [start]
         at_start = False  # whether the taxi is still at the start of route[-1]
+        clock_s = depart_s
         for stop in stops:
             if stop.link != route[-1]:
-                leg = self.plan_oracle.path(route[-1], stop.link)
+                leg, clock_s = self.plan_oracle.timed_path(route[-1], stop.link,
+                                                           depart_s=clock_s)  # fmt: skip
                 at_start = True
             elif stop.kind == "pickup" and not at_start:
                 leg = self.plan_oracle.loop_path(stop.link)
+                clock_s += self.plan_oracle.path_cost_s(leg) if leg else 0.0
                 at_start = True
             else:
                 leg = [stop.link]

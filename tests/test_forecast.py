@@ -12,6 +12,7 @@ import pytest
 from cosim.forecast import (
     ANOMALY_TAU_S,
     TRAINING_SEED_OFFSET,
+    forecast_profile,
     forecast_s,
     load_profile,
     profile_path,
@@ -33,6 +34,22 @@ def test_forecast_fades_the_live_anomaly_into_the_profile() -> None:
     assert ahead[0] == pytest.approx(40.0 * 3.0**w) and ahead[1] == pytest.approx(20.0)
     far = forecast_s(live, profile, 30.0, 1e5)
     assert far.tolist() == pytest.approx([40.0, 20.0])  # far ahead: the profile
+
+
+def test_forecast_profile_holds_the_forecast_for_each_bin() -> None:
+    """Every bin of the forecast profile is the forecast at its middle's horizon, up to
+    the cap; bins already begun take the live reading, bins beyond the cap hold on."""
+    times = np.array([[10.0, 10.0, 40.0, 30.0, 20.0, 60.0, 50.0],
+                      [20.0, 25.0, 20.0, 20.0, 20.0, 20.0, 90.0]])  # fmt: skip
+    profile = LinkTimeProfile(0.0, 60.0, times)
+    live = np.array([30.0, 20.0])
+    ahead = forecast_profile(live, profile, 30.0, max_horizon_s=200.0)
+    assert ahead.t0_s == 0.0 and ahead.bin_s == 60.0
+    assert ahead.times_s[:, 0].tolist() == [30.0, 20.0]
+    for k, mid in ((1, 90.0), (2, 150.0), (3, 210.0)):
+        np.testing.assert_allclose(ahead.times_s[:, k], forecast_s(live, profile, 30.0, mid - 30.0))
+    for k in (4, 5, 6):  # t + 200 s = 230 s, in bin 3
+        np.testing.assert_allclose(ahead.times_s[:, k], forecast_s(live, profile, 30.0, 200.0))
 
 
 def test_reference_runs(small_town: Path) -> None:

@@ -164,3 +164,100 @@ def test_path_is_a_walk_of_the_shortest_cost(case: tuple[LinkGraph, np.ndarray])
             assert path[0] == a and path[-1] == b
             assert all((u, v) in arcs for u, v in itertools.pairwise(path))
             assert sum(link_time[v] for v in path[1:]) == pytest.approx(ref[a, b], rel=1e-9)
+
+
+@st.composite
+def timed_graphs(draw: st.DrawFn, *, growing: bool) -> tuple[LinkGraph, np.ndarray]:
+    """A small random graph with binned link times (12 s bins from t = 0): any times,
+    or (`growing`) times that never fall from one bin to the next, which are FIFO."""
+    n = draw(st.integers(min_value=2, max_value=7))
+    pairs = [(a, b) for a in range(n) for b in range(n) if a != b]
+    arcs = draw(st.lists(st.sampled_from(pairs), min_size=1, max_size=16, unique=True))
+    raw = draw(st.lists(st.integers(1, 30), min_size=n * 6, max_size=n * 6))
+    times = np.array(raw, dtype=np.float64).reshape(n, 6)
+    if growing:
+        times = np.maximum.accumulate(times, axis=1)
+    graph = LinkGraph.from_arcs(np.array(arcs, np.int64), length_m=np.ones(n),
+                                speed_limit_mps=np.ones(n))  # fmt: skip
+    return graph, times
+
+
+def _simple_paths(graph: LinkGraph, source: int, target: int) -> list[list[int]]:
+    g = nx.DiGraph(list(zip(graph.tails.tolist(), graph.indices.tolist(), strict=True)))
+    g.add_nodes_from(range(graph.n_links))
+    if source == target:
+        return [[source]]
+    return [list(p) for p in nx.all_simple_paths(g, source, target)]
+
+
+def _time_on(times: np.ndarray, link: int, t: float) -> float:
+    k = min(max(int(t // 12.0), 0), times.shape[1] - 1)
+    return float(times[link, k])
+
+
+def _latest_leave_by_scan(times: np.ndarray, path: list[int], deadline: float) -> float:
+    """The latest time one may leave the end of path[0] and reach the end of path[-1]
+    by `deadline`, scanning departures on a 0.01 s grid (the bins are whole seconds)."""
+    best = -np.inf
+    for depart in np.arange(-20.0, deadline + 1e-9, 0.01):
+        t = depart
+        for link in path[1:]:
+            t += _time_on(times, link, t)
+        if t <= deadline + 1e-9:
+            best = depart
+    return best
+
+
+@settings(max_examples=40, deadline=None)
+@given(timed_graphs(growing=False), st.integers(0, 80))
+def test_deadline_search_matches_the_latest_departure_over_all_paths(
+    case: tuple[LinkGraph, np.ndarray], deadline_s: int
+) -> None:
+    """Binned times, FIFO or not: a source's time into a target is its deadline minus
+    the latest departure that still makes it, over every simple path (a grid scan)."""
+    graph, times = case
+    oracle = TravelTimeOracle(graph)
+    oracle.set_time_dependent(times, t0_s=0.0, bin_s=12.0)
+    t_now, target = -20.0, 0
+    got = oracle.to_links_within([target], [deadline_s - t_now], t_now_s=t_now)[0]
+    for source in range(graph.n_links):
+        latest = max((_latest_leave_by_scan(times, p, deadline_s)
+                      for p in _simple_paths(graph, source, target)), default=-np.inf)  # fmt: skip
+        if latest < t_now:  # not even leaving now makes it: beyond the limit
+            assert np.isinf(got[source])
+        else:
+            assert got[source] == pytest.approx(deadline_s - latest, abs=0.011)
+    # No deadline, no time to take the links at: the static weights.
+    unbounded = oracle.to_links_within([target], [np.inf], t_now_s=t_now)
+    np.testing.assert_allclose(unbounded, oracle.to_links([target]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(timed_graphs(growing=True), st.integers(-10, 60))
+def test_timed_path_is_the_earliest_arrival_over_all_paths(
+    case: tuple[LinkGraph, np.ndarray], depart_s: int
+) -> None:
+    """FIFO binned times: the timed path arrives when the best simple path does, and
+    arrives when its own links, taken in turn, say."""
+    graph, times = case
+    oracle = TravelTimeOracle(graph)
+    oracle.set_time_dependent(times, t0_s=0.0, bin_s=12.0)
+    for source in range(graph.n_links):
+        for target in range(graph.n_links):
+            arrivals = []
+            for p in _simple_paths(graph, source, target):
+                t = float(depart_s)
+                for link in p[1:]:
+                    t += _time_on(times, link, t)
+                arrivals.append(t)
+            path, arrive = oracle.timed_path(source, target, depart_s=depart_s)
+            if not arrivals:
+                assert path == [] and np.isinf(arrive)
+                continue
+            assert arrive == pytest.approx(min(arrivals))
+            t = float(depart_s)
+            for link in path[1:]:
+                t += _time_on(times, link, t)
+            assert t == pytest.approx(arrive) and path[0] == source and path[-1] == target
+    # Without a departure time the static weights still rule.
+    assert oracle.path(0, 0) == [0]

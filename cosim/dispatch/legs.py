@@ -5,7 +5,9 @@ or after the snapshot cannot be used if it is longer than (deadline - now).
 So one reverse search per stop link, bounded by that link's latest deadline,
 yields every leg into it that any feasible plan can use; longer legs read as
 infinite. Pickups are bounded by the max wait, which keeps those searches
-small.
+small. Where the oracle holds time-dependent link times, each search runs
+backward from its deadline: a leg takes the time it would if driven to
+arrive just in time (`TravelTimeOracle.to_links_within`).
 """
 
 from __future__ import annotations
@@ -66,13 +68,19 @@ class LegTimes:
         blocks = []
         if partial:
             need = [np.unique(np.concatenate(sources[t])) for t in partial]
-            blocks.append(self.oracle.to_links_within(partial, [best[t] for t in partial], need))
+            blocks.append(
+                self.oracle.to_links_within(
+                    partial, [best[t] for t in partial], need, t_now_s=self.t_now_s
+                )
+            )
         if full:
             # Never shrink a row's reach when it is searched again.
             for t in full:
                 if t in self._row:
                     best[t] = max(best[t], float(self._limit_s[self._row[t]]))
-            blocks.append(self.oracle.to_links_within(full, [best[t] for t in full]))
+            blocks.append(
+                self.oracle.to_links_within(full, [best[t] for t in full], t_now_s=self.t_now_s)
+            )
         rows = np.vstack(blocks)
         is_partial = [True] * len(partial) + [False] * len(full)
         self.searches += len(todo)
