@@ -157,13 +157,25 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from cosim.sweep import SWEEP_CSV
+
+    if len(args.runs) == 1 and (Path(args.runs[0]) / SWEEP_CSV).exists():
+        return _report_sweep(Path(args.runs[0]), args.out)
+    return _report_runs(args.runs, args.out)
+
+
+def _report_runs(runs: list[str], out_dir: str | None) -> int:
+    """Runs side by side; runs of one setting at several seeds as a mean and interval."""
+    import contextlib
     import json
+    import tomllib
 
     from cosim._io import atomic_path, ensure_output_dir
-    from cosim.plots import plot_comparison
+    from cosim.plots import COMPARISON_KEYS, plot_comparison
+    from cosim.report import estimate, flat_config, group_runs, number
 
-    summaries, labels = [], []
-    for run in args.runs:
+    summaries, configs = [], []
+    for run in runs:
         path = Path(run) / "summary.json"
         try:
             summary = json.loads(path.read_text())
@@ -172,14 +184,69 @@ def _report(args: argparse.Namespace) -> int:
         if not isinstance(summary, dict) or not {"status", "policy"} <= summary.keys():
             raise CosimError(f"{path}: not a run summary (no 'status' and 'policy' keys)")
         summaries.append(summary)
-        labels.append(f"{summaries[-1].get('policy')}/{summaries[-1].get('travel_times')}")
-    print(_table(summaries, labels))
-    out = ensure_output_dir(Path(args.out) if args.out else Path(args.runs[0]))
-    fig, _ = plot_comparison(summaries, labels)
+        config = {"dispatch.policy": summary.get("policy"),
+                  "dispatch.travel_times": summary.get("travel_times")}  # fmt: skip
+        # What differs between runs names them; a run without its config.toml has less.
+        with contextlib.suppress(OSError, ValueError):
+            config.update(flat_config(tomllib.loads((Path(run) / "config.toml").read_text())))
+        configs.append(config)
+    groups, labels = group_runs(configs)
+    keys = {key for key, _ in SUMMARY_ROWS} | {key for key, _ in COMPARISON_KEYS}
+    estimates = [{key: estimate([number(summaries[i].get(key)) for i in members])
+                  for key in keys} for members in groups]  # fmt: skip
+    width = max(12, *(len(label) for label in labels))
+    lines = [f"{'':<24}" + "".join(f"{label:>{width + 2}}" for label in labels)]
+    for key, name in SUMMARY_ROWS:
+        lines.append(f"{name:<24}" + "".join(f"{e[key]!s:>{width + 2}}" for e in estimates))
+    print("\n".join(lines))
+    if any(len(g) > 1 for g in groups):
+        print("(a group of n runs: mean ± half-width of the 95% interval over its seeds)")
+    out = ensure_output_dir(Path(out_dir) if out_dir else Path(runs[0]))
+    fig, _ = plot_comparison(estimates, labels)
     with atomic_path(out / "comparison.png") as tmp:
         fig.savefig(tmp, format="png", dpi=130, bbox_inches="tight")
     print(f"wrote {out}/comparison.png")
     return 0
+
+
+def _report_sweep(sweep_dir: Path, out_dir: str | None) -> int:
+    """Every summary metric against the sweep's varied key (figures/), the main ones in
+    sweep.png, and the on-time table."""
+    from cosim.report import write_sweep_figures
+    from cosim.sweep import SWEEP_CSV, read_sweep_csv, varied_keys
+
+    try:
+        rows = read_sweep_csv(sweep_dir / SWEEP_CSV)
+    except (OSError, ValueError) as exc:
+        raise CosimError(f"{sweep_dir / SWEEP_CSV}: cannot read ({exc})") from exc
+    out = Path(out_dir) if out_dir else sweep_dir
+    x_key, lines = write_sweep_figures(rows, varied_keys(sweep_dir), out)
+    done = sum(r.get("status") == "complete" for r in rows)
+    print(f"{len(rows)} runs: {done} complete, {len(rows) - done} not (see "
+          f"{sweep_dir / SWEEP_CSV}); on-time rate, mean ± 95% interval over seeds:")  # fmt: skip
+    for line in lines:
+        points = ", ".join(f"{x}: {e}" for x, e in zip(line.x, line.y, strict=True))
+        print(f"  {line.label}  [{x_key}]  {points}")
+    print(f"wrote {out}/sweep.png, figures/")
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from cosim.report import write_sweep_figures
+    from cosim.sweep import SWEEP_CSV, load_sweep, run_sweep, varied_keys
+
+    sweep = load_sweep(args.config)
+    out = Path(args.out) if args.out else Path("results") / "sweeps" / Path(args.config).stem
+    print(f"{len(sweep.runs)} runs ({', '.join(sweep.varied) or 'nothing'} varied) into {out}",
+          file=sys.stderr)  # fmt: skip
+    rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers)
+    failed = [r for r in rows if r["status"] != "complete"]
+    for r in failed[:5]:
+        print(f"  {r['run_id']}: {r['status']}: {r.get('error') or '-'}", file=sys.stderr)
+    write_sweep_figures([{k: str(v) for k, v in r.items()} for r in rows], varied_keys(out), out)
+    print(f"{len(rows) - len(failed)} of {len(rows)} runs complete; wrote {out}/{SWEEP_CSV}, "
+          "sweep.png, figures/")  # fmt: skip
+    return 0 if not failed else 1
 
 
 def _add_config_options(p: argparse.ArgumentParser) -> None:
@@ -249,9 +316,25 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read RUN_DIR/summary.json of each run; print a table side by side and "
         "write comparison.png (into --out, default the first run's folder).",
     )
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders, or one sweep folder")
     p.add_argument("--out", metavar="DIR", help="where comparison.png goes")
     p.set_defaults(func=_report)
+
+    p = sub.add_parser(
+        "sweep",
+        help="many runs on dask.distributed: a product of keys over seeds, resumable",
+        description="Expand SWEEP.toml (a base configuration, keys to vary as a product and "
+        "as zipped lists, and seeds) into runs; run those not complete yet on a local Dask "
+        "cluster (or --scheduler); write DIR/sweep.csv, sweep.png and figures/. "
+        "cosim report DIR draws it again.",
+    )
+    p.add_argument("-c", "--config", required=True, metavar="SWEEP.toml", help="sweep file")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a Dask scheduler (default: a LocalCluster on localhost)")  # fmt: skip
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="local worker processes (default: one per core)")  # fmt: skip
+    p.add_argument("--out", metavar="DIR", help="output folder (default results/sweeps/<name>)")
+    p.set_defaults(func=_sweep)
     return parser
 
 

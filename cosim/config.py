@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -200,8 +201,13 @@ _REQUIRED_PATHS = {("network", "path"), ("demand", "source")}  # "" would mean t
 MAX_CAPACITY = 5
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Defaults, then the TOML file `path`, then ``section.key=value`` overrides."""
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, *,
+    settings: Mapping[str, Any] | None = None, settings_from: str | Path = "--set",
+) -> Config:  # fmt: skip
+    """Defaults, then the TOML file `path`, then `settings` (``"section.key"`` to a
+    value, as read from the file `settings_from`, which names them in errors and
+    anchors their relative paths), then ``section.key=value`` overrides."""
     raw: dict[str, dict[str, tuple[Any, str]]] = {}  # section -> key -> (value, where from)
     if path is not None:
         try:
@@ -226,6 +232,14 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
                 raise ConfigError(f"{path}: '{section}' must be a [section] of keys")
             for k, v in values.items():
                 raw.setdefault(section, {})[k] = (_absolute(section, k, v, base), str(path))
+    if settings:
+        base = Path(settings_from).parent if settings_from != "--set" else Path.cwd()
+        for key, value in settings.items():
+            section, dot, name = key.partition(".")
+            if not dot or not name:
+                raise ConfigError(f"{settings_from}: '{key}': expected a SECTION.KEY name")
+            raw.setdefault(section, {})[name] = (_absolute(section, name, value, base),
+                                                 str(settings_from))  # fmt: skip
     for item in overrides or []:
         key, sep, text = item.partition("=")
         section, dot, name = key.strip().partition(".")

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 
     from cosim.demand.synthetic import Trips
     from cosim.graph import LinkGraph
+    from cosim.report import Estimate, Series
     from cosim.traffic.speeds import SpeedSample
 
 
@@ -260,22 +261,56 @@ def run_figures(
     return out
 
 
+COMPARISON_KEYS = [
+    ("service_rate", "service rate"),
+    ("ontime_rate", "on-time rate"),
+    ("wait_mean_s", "mean wait (s)"),
+    ("distance_per_served_km", "km per served customer"),
+]
+
+
 def plot_comparison(
-    summaries: Sequence[Mapping[str, Any]], labels: Sequence[str]
+    estimates: Sequence[Mapping[str, Estimate]], labels: Sequence[str]
 ) -> tuple[Figure, Any]:
-    """Side by side service rate, on-time rate, mean wait and km per served customer."""
-    keys = [
-        ("service_rate", "service rate"),
-        ("ontime_rate", "on-time rate"),
-        ("wait_mean_s", "mean wait (s)"),
-        ("distance_per_served_km", "km per served customer"),
-    ]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 4))
-    for ax, (key, title) in zip(axes, keys, strict=True):
-        values = [s.get(key) or 0.0 for s in summaries]
-        ax.bar(range(len(values)), values, color="tab:blue")
+    """Side by side service rate, on-time rate, mean wait and km per served customer:
+    one bar per group of runs, with its 95% interval where it has several."""
+    fig, axes = plt.subplots(1, len(COMPARISON_KEYS), figsize=(4 * len(COMPARISON_KEYS), 4))
+    for ax, (key, title) in zip(axes, COMPARISON_KEYS, strict=True):
+        values = [e[key].mean for e in estimates]
+        errors = [e[key].half_width if e[key].n > 1 else 0.0 for e in estimates]
+        ax.bar(range(len(values)), np.nan_to_num(values), yerr=errors, capsize=3,
+               color="tab:blue")  # fmt: skip
         ax.set_xticks(range(len(values)), labels, rotation=30, ha="right")
         ax.set_title(title)
+    fig.tight_layout()
+    return fig, axes
+
+
+def plot_sweep(
+    x_key: str | None, panels: Sequence[tuple[str, Sequence[Series]]], *, columns: int = 3
+) -> tuple[Figure, Any]:
+    """Each panel a metric against the sweep's x key: one line per policy, mode and other
+    varied key, the mean over seeds with its 95% interval shaded."""
+    rows = max(1, -(-len(panels) // columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.6 * rows), squeeze=False)
+    categories = sorted({x for _, lines in panels for line in lines for x in line.x
+                         if isinstance(x, str)})  # fmt: skip
+    for ax, (title, lines) in zip(axes.flat, panels, strict=False):
+        for line in lines:
+            xs = np.array([categories.index(x) if isinstance(x, str) else x for x in line.x],
+                          dtype=float)  # fmt: skip
+            mean = np.array([e.mean for e in line.y])
+            half = np.array([e.half_width if e.n > 1 else 0.0 for e in line.y])
+            (drawn,) = ax.plot(xs, mean, marker="o", ms=3, label=line.label)
+            ax.fill_between(xs, mean - half, mean + half, color=drawn.get_color(), alpha=0.15)
+        if categories:
+            ax.set_xticks(range(len(categories)), categories, rotation=30, ha="right")
+        ax.set_title(title)
+        ax.set_xlabel(x_key or "")
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    if panels and panels[0][1]:
+        axes.flat[0].legend(fontsize=7)
     fig.tight_layout()
     return fig, axes
 

@@ -1,0 +1,338 @@
+"""Sweeps: many `cosim run`s of one study on dask.distributed, resumable.
+
+A sweep file (TOML) names a base configuration, what to vary and the seeds:
+
+    base = "scenario.toml"          # optional; relative to the sweep file
+    set = { "fleet.size" = 600 }    # fixed settings on top of it (optional)
+    seeds = [0, 1, 2, 3, 4]         # sim.seed and demand.seed together, or apart:
+    # seeds = { "sim.seed" = [0, 1, 2], "demand.seed" = [0] }   (their product)
+    product = { "traffic.background_scale" = [0, 1], "dispatch.policy" = ["reactive", "dpgmm"] }
+    zip = { "fleet.size" = [300, 600], "fleet.capacity" = [2, 4] }   # element by element
+
+    [[group]]                       # optional: with groups, the sweep is their runs;
+    name = "ours"                   # each adds its set to the top-level one, and its
+    [[group]]                       # seeds, product and zip replace the top level's
+    name = "greedyShared"
+    set = { "dispatch.policy" = "sumo:greedyShared" }
+    product = { "traffic.background_scale" = [0, 1] }
+
+Each run is one task: a `cosim run` in a subprocess (SUMO's crashes stay
+there), on a `LocalCluster` of single-threaded worker processes on localhost
+by default, or on the cluster at `--scheduler`. Runs are kept under their run
+id (the hash of the effective configuration): a re-run skips the complete
+ones and an interrupted sweep resumes. `sweep.csv` is rewritten as each run
+ends: one row per run with its group, varied keys, seeds, status, error and
+every summary key. A failing run is a row with its error; the others go on.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import subprocess
+import sys
+import tomllib
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cosim._io import ensure_output_dir, write_csv_atomic, write_json_atomic, write_text_atomic
+from cosim.config import Config, dumps, load_config
+from cosim.errors import ConfigError
+
+SWEEP_CSV = "sweep.csv"
+SWEEP_JSON = "sweep.json"
+SEED_KEYS = ("sim.seed", "demand.seed")
+_TOP_KEYS = {"base", "set", "seeds", "product", "zip", "group"}
+_GROUP_KEYS = {"name", "set", "seeds", "product", "zip"}
+FIRST_COLUMNS = ["run_id", "group", "status", "exit_status", "error"]
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    run_id: str
+    group: str
+    varied: dict[str, Any]  # the varied keys and seeds of this run, "section.key" -> value
+    config: Config
+
+
+@dataclass(frozen=True)
+class Sweep:
+    path: Path
+    runs: list[SweepRun]
+    varied: list[str]  # the varied keys, seeds last, in the order the file names them
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and expand a sweep file; every run's configuration is checked here, so bad
+    input fails before anything runs."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such file") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML ({' '.join(str(exc).split())})") from exc
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise ConfigError(
+            f"{path}: unknown key '{unknown[0]}' (known: {', '.join(sorted(_TOP_KEYS))})"
+        )
+    base = data.get("base")
+    if base is not None and not isinstance(base, str):
+        raise ConfigError(f"{path}: 'base' must be the path of a configuration file")
+    base_path = (path.parent / base) if base else None
+    if base_path is not None and not base_path.exists():
+        raise ConfigError(f"{path}: base = {base!r}: no such file")
+    groups = data.get("group", [{}])
+    if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
+        raise ConfigError(f"{path}: 'group' must be an array of tables ([[group]])")
+    runs: list[SweepRun] = []
+    varied: list[str] = []
+    seen: set[str] = set()
+    for k, group in enumerate(groups):
+        unknown = sorted(set(group) - _GROUP_KEYS)
+        where = f"{path} [[group]] {k + 1}"
+        if unknown:
+            raise ConfigError(f"{where}: unknown key '{unknown[0]}' "
+                              f"(known: {', '.join(sorted(_GROUP_KEYS))})")  # fmt: skip
+        name = str(group.get("name", "main" if len(groups) == 1 else f"group{k + 1}"))
+        fixed = {**_flat(data.get("set", {}), f"{path}: set"),
+                 **_flat(group.get("set", {}), f"{where}: set")}  # fmt: skip
+        seeds = _seed_sets(group.get("seeds", data.get("seeds")), where)
+        product = _lists(group.get("product", data.get("product", {})), f"{where}: product")
+        zipped = _lists(group.get("zip", data.get("zip", {})), f"{where}: zip")
+        lengths = {len(v) for v in zipped.values()}
+        if len(lengths) > 1:
+            raise ConfigError(f"{where}: the zip lists differ in length ({sorted(lengths)})")
+        for key in [*product, *zipped]:
+            if key in fixed or key in SEED_KEYS:
+                raise ConfigError(f"{where}: {key} is both varied and set (or a seed)")
+            if key not in varied:
+                varied.append(key)
+        zip_rows = [
+            dict(zip(zipped, vals, strict=True)) for vals in zip(*zipped.values(), strict=True)
+        ]
+        for combo in itertools.product(*product.values()):
+            for zrow in zip_rows or [{}]:
+                for seed in seeds:
+                    values = {**dict(zip(product, combo, strict=True)), **zrow, **seed}
+                    config = load_config(base_path, settings={**fixed, **values},
+                                         settings_from=path)  # fmt: skip
+                    run_id = config.run_id()
+                    if run_id in seen:  # two groups asked for one run: it runs once
+                        continue
+                    seen.add(run_id)
+                    runs.append(SweepRun(run_id, name, values, config))
+    for key in SEED_KEYS:
+        if any(key in r.varied for r in runs):
+            varied.append(key)
+    return Sweep(path, runs, varied)
+
+
+def _flat(table: Any, where: str, prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} and {"a.b": 1} alike as {"a.b": 1}."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: expected a table of SECTION.KEY = value")
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flat(value, where, f"{name}."))
+        else:
+            out[name] = value
+    return out
+
+
+def _lists(table: Any, where: str) -> dict[str, list[Any]]:
+    out = _flat(table, where)
+    for key, value in out.items():
+        if not isinstance(value, list) or not value:
+            raise ConfigError(f"{where}: {key} must be a non-empty list of values")
+    return out
+
+
+def _seed_sets(seeds: Any, where: str) -> list[dict[str, int]]:
+    """The seed settings of each run: a list sets sim.seed and demand.seed together; a
+    table sets the keys it names, in their product; none leaves the base's."""
+    if seeds is None:
+        return [{}]
+    if isinstance(seeds, list):
+        values = {key: seeds for key in SEED_KEYS}
+        together = True
+    else:
+        values = _lists(seeds, f"{where}: seeds")
+        together = False
+        bad = sorted(set(values) - set(SEED_KEYS))
+        if bad:
+            raise ConfigError(
+                f"{where}: seeds: unknown seed key {bad[0]} (known: {', '.join(SEED_KEYS)})"
+            )
+    for key, vals in values.items():
+        if not vals or not all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in vals
+        ):
+            raise ConfigError(f"{where}: seeds: {key} must be a non-empty list of integers >= 0")
+    if together:
+        return [{key: s for key in SEED_KEYS} for s in seeds]
+    return [dict(zip(values, combo, strict=True)) for combo in itertools.product(*values.values())]
+
+
+def run_task(config_toml: str, run_dir: str, log_path: str) -> dict[str, Any]:
+    """One run of a sweep, in a subprocess: its row of `sweep.csv` (without group and
+    varied keys). Runs on a Dask worker; needs only cosim installed there."""
+    run = Path(run_dir)
+    config_path = Path(log_path).with_suffix(".toml")
+    ensure_output_dir(config_path.parent)
+    write_text_atomic(config_path, config_toml)
+    with open(log_path, "w", encoding="utf-8") as log:
+        proc = subprocess.run(
+            [sys.executable, "-m", "cosim.cli", "run", "-c", str(config_path), "--out", str(run)],
+            stdout=log, stderr=subprocess.PIPE, text=True, check=False,
+        )  # fmt: skip
+        log.write(proc.stderr)
+    summary = _summary(run)
+    lines = [line for line in proc.stderr.replace("\r", "\n").splitlines() if line.strip()]
+    error = "" if proc.returncode == 0 else (lines[-1].strip() if lines else "")
+    status = summary.get("status", "failed") if summary else "failed"
+    return {"status": status, "exit_status": proc.returncode, "error": error, **_scalars(summary)}
+
+
+def _summary(run_dir: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _scalars(summary: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """The summary's numbers and words, nested keys joined with dots (lists left out)."""
+    out: dict[str, Any] = {}
+    for key, value in summary.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_scalars(value, f"{name}."))
+        elif isinstance(value, (int, float, str, bool)) or value is None:
+            out[name] = value
+    return out
+
+
+@contextmanager
+def _client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    # Localhost only, no dashboard: a sweep opens no port to the network.
+    with (
+        LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                     dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):  # fmt: skip
+        yield client
+
+
+def run_sweep(
+    sweep: Sweep, out_dir: str | Path, *, scheduler: str | None = None,
+    workers: int | None = None, progress: bool = True,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Run what is not complete yet; the rows of `sweep.csv`, in the sweep's order."""
+    from tqdm import tqdm
+
+    out = ensure_output_dir(out_dir)
+    # What the report needs to draw it; the sweep file's copy is for the record.
+    write_text_atomic(out / "sweep.toml", sweep.path.read_text(encoding="utf-8"))
+    write_json_atomic(
+        out / SWEEP_JSON,
+        {"sweep": str(sweep.path.resolve()), "varied": sweep.varied, "runs": len(sweep.runs)},
+    )
+    rows: dict[str, dict[str, Any]] = {}
+    todo: list[SweepRun] = []
+    for run in sweep.runs:
+        summary = _summary(out / "runs" / run.run_id)
+        if summary.get("status") == "complete":
+            rows[run.run_id] = {"status": "complete", "exit_status": 0, "error": "",
+                                **_scalars(summary)}  # fmt: skip
+        else:
+            rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
+            todo.append(run)
+    _write_rows(out, sweep, rows)
+    if not todo:
+        return _ordered(sweep, rows)
+    bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run",
+               desc="sweep", disable=not progress)  # fmt: skip
+    with _client(scheduler, workers) as client, bar:
+        from dask.distributed import as_completed
+
+        futures = {}
+        for run in todo:
+            future = client.submit(
+                run_task, dumps(run.config), str(out / "runs" / run.run_id),
+                str(out / "logs" / f"{run.run_id}.log"), key=f"cosim-run-{run.run_id}",
+                pure=False, retries=0,
+            )  # fmt: skip
+            futures[future] = run
+        for future in as_completed(futures):
+            run = futures[future]
+            try:
+                rows[run.run_id] = future.result()
+            except Exception as exc:  # the task itself failed (a worker died, say)
+                rows[run.run_id] = {"status": "failed", "exit_status": "",
+                                    "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+            _write_rows(out, sweep, rows)
+            bar.update(1)
+            failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
+            bar.set_postfix(failed=failed)
+    return _ordered(sweep, rows)
+
+
+def _ordered(sweep: Sweep, rows: Mapping[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for run in sweep.runs:
+        row = {"run_id": run.run_id, "group": run.group,
+               **{k: run.varied.get(k, "") for k in sweep.varied}, **rows[run.run_id]}  # fmt: skip
+        out.append(row)
+    return out
+
+
+def _write_rows(out: Path, sweep: Sweep, rows: Mapping[str, dict[str, Any]]) -> None:
+    ordered = _ordered(sweep, rows)
+    columns = [*FIRST_COLUMNS[:2], *sweep.varied, *FIRST_COLUMNS[2:]]
+    extra = sorted({k for row in ordered for k in row} - set(columns))
+    columns += extra
+    write_csv_atomic(out / SWEEP_CSV, columns,
+                     [[_cell(row.get(c, "")) for c in columns] for row in ordered])  # fmt: skip
+
+
+def _cell(value: Any) -> Any:
+    if isinstance(value, float) and math.isnan(value):
+        return ""
+    return value
+
+
+def read_sweep_csv(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a `sweep.csv`."""
+    import csv
+
+    with open(path, newline="", encoding="utf-8") as stream:
+        return list(csv.DictReader(stream))
+
+
+def varied_keys(sweep_dir: str | Path) -> list[str]:
+    """The varied keys of the sweep in `sweep_dir`, seeds last."""
+    path = Path(sweep_dir) / SWEEP_JSON
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return [str(k) for k in data["varied"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{path}: not a sweep's record ({' '.join(str(exc).split())})") from exc

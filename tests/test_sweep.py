@@ -1,0 +1,223 @@
+"""Sweeps: the sweep file's expansion and its errors, the intervals and groups of the
+report, and a real sweep on the test town (SUMO, on a local Dask cluster)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from cosim.config import dumps, load_config
+from cosim.errors import ConfigError
+from cosim.report import estimate, group_runs, sweep_series
+from cosim.sweep import load_sweep
+from tests.conftest import run_cli
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_expansion_product_zip_seeds_and_groups(tmp_path: Path) -> None:
+    base = _write(tmp_path / "base.toml", "[fleet]\nsize = 50\n")
+    sweep = load_sweep(_write(tmp_path / "s.toml", """
+base = "base.toml"
+set = { "dispatch.w_r" = 0.5 }
+seeds = [0, 1, 2]
+product = { "traffic.background_scale" = [0, 1.0], dispatch = { policy = ["reactive", "dpgmm"] } }
+zip = { "fleet.capacity" = [2, 4], "dispatch.max_wait_s" = [180, 300] }
+
+[[group]]
+name = "ours"
+
+[[group]]
+name = "greedy"
+set = { "dispatch.policy" = "sumo:greedyShared" }
+product = { "traffic.background_scale" = [1.0] }
+zip = {}
+seeds = { "sim.seed" = [0, 1] }
+"""))
+    ours = [r for r in sweep.runs if r.group == "ours"]
+    greedy = [r for r in sweep.runs if r.group == "greedy"]
+    assert len(ours) == 2 * 2 * 2 * 3 and len(greedy) == 2
+    assert sweep.varied == ["traffic.background_scale", "dispatch.policy", "fleet.capacity",
+                            "dispatch.max_wait_s", "sim.seed", "demand.seed"]  # fmt: skip
+    for r in ours:
+        c = r.config
+        assert c.fleet.size == 50 and c.dispatch.w_r == 0.5  # the base, then the fixed set
+        assert c.sim.seed == c.demand.seed == r.varied["sim.seed"]  # a list: together
+        assert (c.fleet.capacity, c.dispatch.max_wait_s) in {(2, 180.0), (4, 300.0)}
+    default_demand_seed = load_config(base).demand.seed
+    for r in greedy:  # a table of seeds: only the keys it names
+        assert r.config.dispatch.policy == "sumo:greedyShared"
+        assert r.config.demand.seed == default_demand_seed and "demand.seed" not in r.varied
+    assert len({r.run_id for r in sweep.runs}) == len(sweep.runs)
+    # What a task is sent reads back to the same run.
+    for r in sweep.runs[:3]:
+        config = load_config(_write(tmp_path / "back.toml", dumps(r.config)))
+        assert config.run_id() == r.run_id
+
+
+def test_the_readmes_sweep_file_reads(tmp_path: Path) -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    text = readme.split("## Sweeps", 1)[1].split("```toml", 1)[1].split("```", 1)[0]
+    _write(tmp_path / "my_scenario.toml", "[fleet]\nsize = 50\n")
+    sweep = load_sweep(_write(tmp_path / "study.toml", text))
+    assert len(sweep.runs) == 3 * 2 * 2 * 5 + 1
+    greedy = [r for r in sweep.runs if r.group == "greedyShared"]
+    assert len(greedy) == 1 and greedy[0].config.dispatch.w_r == 0.5
+    assert greedy[0].config.fleet.size == 50  # zip = {} replaced the zip above
+
+
+def test_a_run_asked_for_twice_runs_once(tmp_path: Path) -> None:
+    sweep = load_sweep(_write(tmp_path / "s.toml", """
+[[group]]
+product = { "fleet.size" = [10, 20] }
+[[group]]
+product = { "fleet.size" = [20, 30] }
+"""))
+    assert [r.config.fleet.size for r in sweep.runs] == [10, 20, 30]
+
+
+@pytest.mark.parametrize(("text", "fragments"), [
+    ("product = { \"fleet.colour\" = [1] }", ("fleet.colour",)),
+    ("product = { \"fleet.size\" = [-3] }", ("fleet.size",)),
+    ("product = { \"fleet.size\" = 3 }", ("fleet.size", "non-empty list")),
+    ("zip = { \"fleet.size\" = [1, 2], \"fleet.capacity\" = [2] }", ("zip", "length")),
+    ("seeds = [0, -1]", ("seeds",)),
+    ("seeds = { \"partition.seed\" = [1] }", ("partition.seed",)),
+    ("colour = 3", ("colour",)),
+    ("base = \"nowhere.toml\"", ("nowhere.toml",)),
+    ("set = { \"fleet.size\" = 4 }\nproduct = { \"fleet.size\" = [1] }", ("fleet.size",)),
+    ("product = [", ("not valid TOML",)),
+])  # fmt: skip
+def test_bad_sweep_files_fail_in_one_line(
+    tmp_path: Path, text: str, fragments: tuple[str, ...]
+) -> None:
+    path = _write(tmp_path / "bad.toml", text + "\n")
+    with pytest.raises(ConfigError) as caught:
+        load_sweep(path)
+    assert str(path) in str(caught.value) and all(f in str(caught.value) for f in fragments)
+    result = run_cli("sweep", "-c", path, "--out", tmp_path / "out")
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in result.stderr and not (tmp_path / "out").exists()
+
+
+def test_estimate_matches_scipys_t_interval() -> None:
+    rng = np.random.default_rng(3)
+    for n in (2, 5, 12):
+        x = rng.normal(0.9, 0.05, n)
+        lo, hi = stats.t.interval(0.95, n - 1, loc=x.mean(), scale=stats.sem(x))
+        e = estimate(list(x))
+        assert e.n == n and e.mean == pytest.approx(x.mean())
+        assert e.mean - e.half_width == pytest.approx(lo)
+        assert e.mean + e.half_width == pytest.approx(hi)
+    one = estimate([0.5, math.nan])
+    assert one.n == 1 and one.mean == 0.5 and math.isnan(one.half_width)
+    assert estimate([]).n == 0
+
+
+def test_runs_group_by_setting_and_are_named_by_what_differs() -> None:
+    def config(policy: str, mode: str, seed: int, w_r: float = 1.0) -> dict[str, object]:
+        return {"dispatch.policy": policy, "dispatch.travel_times": mode, "sim.seed": seed,
+                "demand.seed": 0, "dispatch.w_r": w_r, "fleet.size": 900}  # fmt: skip
+
+    configs = [config("dpgmm", "dynamic", s) for s in range(5)]
+    configs += [config("dpgmm", "static", s) for s in range(5)]
+    configs += [config("dpgmm", "dynamic", 0, w_r=5.0)]
+    groups, labels = group_runs(configs)
+    assert groups == [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9], [10]]
+    assert labels[0] == "dpgmm/dynamic w_r=1.0 n=5" and labels[1] == "dpgmm/static w_r=1.0 n=5"
+    assert labels[2] == "dpgmm/dynamic w_r=5.0 seed=0"
+    # Only seeds differ: one group, named by its policy and mode.
+    groups, labels = group_runs([config("reactive", "dynamic", s) for s in range(3)])
+    assert groups == [[0, 1, 2]] and labels == ["reactive/dynamic n=3"]
+
+
+def test_sweep_series_pool_seeds_per_line() -> None:
+    rows = [{"status": "complete", "traffic.background_scale": str(level), "policy": policy,
+             "dispatch.travel_times": mode, "sim.seed": str(seed), "ontime_rate": str(v)}
+            for level, policy, mode, seed, v in [
+                (0, "dpgmm", "dynamic", 0, 0.9), (0, "dpgmm", "dynamic", 1, 0.8),
+                (1, "dpgmm", "dynamic", 0, 0.7), (1, "dpgmm", "dynamic", 1, 0.6),
+                (0, "dpgmm", "static", 0, 0.5),
+            ]]  # fmt: skip
+    rows.append({**rows[0], "status": "crashed", "ontime_rate": "0.0"})  # left out
+    varied = ["traffic.background_scale", "dispatch.travel_times", "sim.seed"]
+    x_key, lines = sweep_series(rows, varied, "ontime_rate")
+    assert x_key == "traffic.background_scale"
+    by = {line.label: line for line in lines}
+    assert set(by) == {"dpgmm dynamic", "dpgmm static"}
+    assert by["dpgmm dynamic"].x == [0.0, 1.0]
+    assert [e.mean for e in by["dpgmm dynamic"].y] == pytest.approx([0.85, 0.65])
+    assert [e.n for e in by["dpgmm static"].y] == [1]
+
+
+def _town_sweep(tmp_path: Path, town: Path) -> Path:
+    empty = _write(tmp_path / "empty.csv", "t_request_s,origin,destination\n")
+    return _write(tmp_path / "town.toml", f"""
+[set]
+"network.path" = "{town}"
+"demand.trips_per_hour" = 6000
+"demand.mod_share" = 0.02
+"traffic.warmup_s" = 120
+"fleet.size" = 4
+"dispatch.policy" = "reactive"
+"dispatch.travel_times" = "dynamic"
+"sim.begin_s" = 61320
+"sim.duration_s" = 300
+"sim.drain_s" = 300
+
+[[group]]
+name = "good"
+product = {{ "traffic.background_scale" = [0, 0.3] }}
+seeds = {{ "sim.seed" = [1] }}
+
+[[group]]
+name = "bad"
+set = {{ "demand.source" = "{empty}" }}
+product = {{ "traffic.background_scale" = [0.3] }}
+""")
+
+
+def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path: Path) -> None:
+    """Real runs on a local Dask cluster: the good ones complete, the bad one is a row with
+    its error, a re-run only retries it, and the report draws every metric."""
+    path = _town_sweep(tmp_path, small_town)
+    out = tmp_path / "sweep"
+    result = run_cli("sweep", "-c", path, "--out", out, "--workers", "2", timeout=900)
+    assert result.returncode == 1, result.stderr  # one run failed
+    with open(out / "sweep.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["group"] for r in rows] == ["good", "good", "bad"]
+    assert [r["status"] for r in rows] == ["complete", "complete", "failed"]
+    bad = rows[2]
+    assert bad["exit_status"] == "2" and "no request rows" in bad["error"]
+    for r in rows[:2]:
+        summary = json.loads((out / "runs" / r["run_id"] / "summary.json").read_text())
+        assert float(r["ontime_rate"]) == pytest.approx(summary["ontime_rate"])
+        assert int(r["requests_total"]) == summary["requests_total"] > 0
+        assert r["sim.seed"] == "1"
+    assert {r["traffic.background_scale"] for r in rows[:2]} == {"0", "0.3"}
+    assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "figures" / "ontime_rate.png").exists()
+    stamp = (out / "runs" / rows[0]["run_id"] / "summary.json").stat().st_mtime_ns
+    again = run_cli("sweep", "-c", path, "--out", out, "--workers", "1", timeout=900)
+    assert again.returncode == 1
+    assert (out / "runs" / rows[0]["run_id"] / "summary.json").stat().st_mtime_ns == stamp
+    assert "2 of 3 runs complete" in again.stdout
+    (out / "sweep.png").unlink()
+    report = run_cli("report", out)
+    assert report.returncode == 0, report.stderr
+    assert "2 complete, 1 not" in report.stdout and (out / "sweep.png").exists()
+    # The runs as run folders: one column per background level, named by it.
+    runs = run_cli("report", *(out / "runs" / r["run_id"] for r in rows[:2]), "--out", tmp_path)
+    assert runs.returncode == 0, runs.stderr
+    assert "reactive/dynamic background_scale=0.0" in runs.stdout
+    assert "background_scale=0.3" in runs.stdout
