@@ -299,8 +299,10 @@ def run_sweep(
 def _ordered(sweep: Sweep, rows: Mapping[str, dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for run in sweep.runs:
-        row = {"run_id": run.run_id, "group": run.group,
-               **{k: run.varied.get(k, "") for k in sweep.varied}, **rows[run.run_id]}  # fmt: skip
+        # Every varied column holds the run's own value, varied in its group or not.
+        values = {k: getattr(getattr(run.config, k.split(".")[0]), k.split(".")[1])
+                  for k in sweep.varied}  # fmt: skip
+        row = {"run_id": run.run_id, "group": run.group, **values, **rows[run.run_id]}
         out.append(row)
     return out
 

@@ -197,6 +197,7 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
         rows = list(csv.DictReader(stream))
     assert [r["group"] for r in rows] == ["good", "good", "bad"]
     assert [r["status"] for r in rows] == ["complete", "complete", "failed"]
+    assert rows[2]["sim.seed"] == "0"  # not varied in its group: the run's own seed
     bad = rows[2]
     assert bad["exit_status"] == "2" and "no request rows" in bad["error"]
     for r in rows[:2]:
