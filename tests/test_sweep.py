@@ -205,7 +205,7 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
         assert float(r["ontime_rate"]) == pytest.approx(summary["ontime_rate"])
         assert int(r["requests_total"]) == summary["requests_total"] > 0
         assert r["sim.seed"] == "1"
-    assert {r["traffic.background_scale"] for r in rows[:2]} == {"0", "0.3"}
+    assert {r["traffic.background_scale"] for r in rows[:2]} == {"0.0", "0.3"}
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "figures" / "ontime_rate.png").exists()
     stamp = (out / "runs" / rows[0]["run_id"] / "summary.json").stat().st_mtime_ns
