@@ -40,14 +40,19 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
 
 
 @contextmanager
-def exclusive(path: str | os.PathLike[str]) -> Iterator[None]:
+def exclusive(path: str | os.PathLike[str], *, wait: bool = True) -> Iterator[bool]:
     """Hold an exclusive lock on the file `path` (created if need be): processes that
-    would build the same cached thing take turns, and the later ones find it built."""
+    would build the same cached thing take turns, and the later ones find it built.
+    With `wait=False`, yields False at once if another process holds it."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as stream:
-        fcntl.flock(stream, fcntl.LOCK_EX)
         try:
-            yield
+            fcntl.flock(stream, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
         finally:
             fcntl.flock(stream, fcntl.LOCK_UN)
 

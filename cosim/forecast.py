@@ -81,6 +81,20 @@ def ensure_profile(config: Config, run: Callable[[Config, Path], int]) -> Path:
     return path
 
 
+def adopt_reference(config: Config, run_dir: Path) -> bool:
+    """Cache the profile of `config` from `run_dir`, a complete run of its reference
+    (a sweep's dynamic run, say), instead of running that again; whether it is cached
+    now. Never waits: while another process makes the profile, it leaves it be."""
+    path = profile_path(config)
+    if path.exists():
+        return True
+    with exclusive(path.with_suffix(".lock"), wait=False) as held:
+        if not held or path.exists():
+            return path.exists()
+        _save_profile(reference_config(config), run_dir, path)
+    return True
+
+
 def _make_profile(config: Config, path: Path, run: Callable[[Config, Path], int]) -> None:
     reference = reference_config(config)
     out = path.parent / "run"
@@ -90,6 +104,10 @@ def _make_profile(config: Config, path: Path, run: Callable[[Config, Path], int]
         raise CosimError(f"the reference run for dispatch.travel_times = "
                          f"{config.dispatch.travel_times} did not finish (exit status "
                          f"{status}; its outputs are in {out})")  # fmt: skip
+    _save_profile(reference, out, path)
+
+
+def _save_profile(reference: Config, out: Path, path: Path) -> None:
     from cosim.demand.build import network_file
     from cosim.graph import load_link_graph
 

@@ -18,7 +18,9 @@ A sweep file (TOML) names a base configuration, what to vary and the seeds:
 
 Each run is one task: a `cosim run` in a subprocess (SUMO's crashes stay
 there), on a `LocalCluster` of single-threaded worker processes on localhost
-by default, or on the cluster at `--scheduler`. Runs are kept under their run
+by default, or on the cluster at `--scheduler`. A predictive or oracle run
+whose reference run (`cosim.forecast`) is a complete dynamic run of the
+sweep takes its profile from that run instead of running it again. Runs are kept under their run
 id (the hash of the effective configuration): a re-run skips the complete
 ones and an interrupted sweep resumes. `sweep.csv` is rewritten as each run
 ends: one row per run with its group, varied keys, seeds, status, error and
@@ -34,7 +36,7 @@ import os
 import subprocess
 import sys
 import tomllib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,6 +92,7 @@ def load_sweep(path: str | Path) -> Sweep:
     base_path = (path.parent / base) if base else None
     if base_path is not None and not base_path.exists():
         raise ConfigError(f"{path}: base = {base!r}: no such file")
+    implicit = "group" not in data  # the top level is the one group
     groups = data.get("group", [{}])
     if not isinstance(groups, list) or not all(isinstance(g, dict) for g in groups):
         raise ConfigError(f"{path}: 'group' must be an array of tables ([[group]])")
@@ -98,7 +101,7 @@ def load_sweep(path: str | Path) -> Sweep:
     seen: set[str] = set()
     for k, group in enumerate(groups):
         unknown = sorted(set(group) - _GROUP_KEYS)
-        where = f"{path} [[group]] {k + 1}"
+        where = str(path) if implicit else f"{path} [[group]] {k + 1}"
         if unknown:
             raise ConfigError(f"{where}: unknown key '{unknown[0]}' "
                               f"(known: {', '.join(sorted(_GROUP_KEYS))})")  # fmt: skip
@@ -267,6 +270,12 @@ def run_sweep(
             rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
             todo.append(run)
     _write_rows(out, sweep, rows)
+    # A profile mode's reference run is a dynamic run of the same setting; where the
+    # sweep has that run, its profile is taken from it rather than run again.
+    waiting_for = _references(todo)
+    for run in sweep.runs:
+        if rows[run.run_id]["status"] == "complete":
+            _adopt(waiting_for, run.run_id, out)
     if not todo:
         return _ordered(sweep, rows)
     bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run",
@@ -289,11 +298,33 @@ def run_sweep(
             except Exception as exc:  # the task itself failed (a worker died, say)
                 rows[run.run_id] = {"status": "failed", "exit_status": "",
                                     "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+            if rows[run.run_id]["status"] == "complete":
+                _adopt(waiting_for, run.run_id, out)
             _write_rows(out, sweep, rows)
             bar.update(1)
             failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
             bar.set_postfix(failed=failed)
     return _ordered(sweep, rows)
+
+
+def _references(runs: Sequence[SweepRun]) -> dict[str, list[Config]]:
+    """The run id of each reference run the profile-mode runs among `runs` need."""
+    from cosim.dispatch.registry import policy_spec
+    from cosim.forecast import PROFILE_MODES, reference_config
+
+    out: dict[str, list[Config]] = {}
+    for run in runs:
+        c = run.config
+        if c.dispatch.travel_times in PROFILE_MODES and not policy_spec(c.dispatch.policy).builtin:
+            out.setdefault(reference_config(c).run_id(), []).append(c)
+    return out
+
+
+def _adopt(waiting_for: Mapping[str, list[Config]], run_id: str, out: Path) -> None:
+    from cosim.forecast import adopt_reference
+
+    for config in waiting_for.get(run_id, []):
+        adopt_reference(config, out / "runs" / run_id)
 
 
 def _ordered(sweep: Sweep, rows: Mapping[str, dict[str, Any]]) -> list[dict[str, Any]]:

@@ -222,3 +222,34 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     assert runs.returncode == 0, runs.stderr
     assert "reactive/dynamic background_scale=0.0" in runs.stdout
     assert "background_scale=0.3" in runs.stdout
+
+
+def test_an_oracle_run_takes_its_profile_from_the_sweeps_dynamic_run(
+    small_town: Path, tmp_path: Path
+) -> None:
+    """The oracle's reference is the sweep's own dynamic run of that setting: its
+    profile comes from that run, and no reference run is made again."""
+    from cosim.forecast import load_profile, profile_of_run, profile_path
+    from cosim.graph import load_link_graph
+
+    text = _town_sweep(tmp_path, small_town).read_text().split("[[group]]")[0]
+    text = text.replace('"dispatch.travel_times" = "dynamic"\n', "")
+    path = _write(tmp_path / "modes.toml", text + """
+[product]
+"dispatch.travel_times" = ["dynamic", "oracle"]
+[seeds]
+"sim.seed" = [7]
+""")
+    out = tmp_path / "sweep"
+    result = run_cli("sweep", "-c", path, "--out", out, "--workers", "1", timeout=900)
+    assert result.returncode == 0, result.stderr
+    sweep = load_sweep(path)
+    dynamic, oracle = sweep.runs
+    assert oracle.config.dispatch.travel_times == "oracle"
+    cached = profile_path(oracle.config)
+    assert cached.exists() and not (cached.parent / "run").exists()  # never run again
+    graph = load_link_graph(small_town / "network.net.xml.gz")
+    own = profile_of_run(out / "runs" / dynamic.run_id, graph)
+    np.testing.assert_array_equal(load_profile(cached, graph).times_s, own.times_s)
+    oracle_summary = json.loads((out / "runs" / oracle.run_id / "summary.json").read_text())
+    assert oracle_summary["status"] == "complete" and oracle_summary["travel_times"] == "oracle"
