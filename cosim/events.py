@@ -172,6 +172,7 @@ class EpochDone(Event):
     n_skipped: int = 0
     ilp_status: str = ""  # "optimal", or why the greedy start was used instead
     occupancy: float = 0.0  # planned customers per operating vehicle
+    idle_share: float = 0.0  # of the taxis in SUMO, those with nobody on board or due
 
 
 @dataclass(frozen=True)

@@ -292,6 +292,9 @@ def summarize_run(
     summary["drain_simulated_s"] = round(max(run.last_t_s - s.end_s, 0.0), 2) if s else None
     summary["teleports"] = run.ended.teleports if run.ended else None
     summary["background_removed"] = run.background_removed
+    # The idle fleet while requests arrive (the paper's "idle vehicles kept").
+    window = [e.idle_share for e in run.epochs if s and s.begin_s < e.t <= s.end_s]
+    summary["idle_share_mean"] = round(sum(window) / len(window), 4) if window else None
     summary["faults"] = dict(sorted(run.faults.items()))
     # Served rides SUMO's person records lack (SUMO died before writing them): their
     # times are the events', a step or two later than SUMO's own.

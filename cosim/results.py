@@ -22,7 +22,7 @@ from cosim.traffic.traversals import TRAVERSALS_FILE, fleet_traversals, read_tra
 
 EPOCH_COLUMNS = ["t", "n_new", "n_pool", "n_rv_edges", "n_trips", "ilp_s", "total_s",
                  "objective", "n_assigned", "n_rebalanced", "n_rejected", "n_skipped",
-                 "ilp_status"]  # fmt: skip
+                 "ilp_status", "idle_share"]  # fmt: skip
 RESULT_FILES = ("summary.json", "requests.csv", "epochs.csv")
 
 
@@ -30,7 +30,8 @@ def epoch_row(e: EpochDone) -> list[Any]:
     """The row of epochs.csv (blank where SUMO's own dispatcher decided)."""
     return [e.t] + ["" if v is None else v for v in (
         e.n_new, e.n_pool, e.n_rv_edges, e.n_trips, e.ilp_s, e.total_s, e.objective,
-        e.n_assigned, e.n_rebalanced)] + [e.n_rejected, e.n_skipped, e.ilp_status]  # fmt: skip
+        e.n_assigned, e.n_rebalanced)] + [e.n_rejected, e.n_skipped, e.ilp_status,
+                                          round(e.idle_share, 4)]  # fmt: skip
 
 
 def replay(out_dir: Path) -> RunEvents:

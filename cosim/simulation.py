@@ -288,11 +288,11 @@ class EpochLoop:
                 if policy is not None:
                     kernel.new_reservations()
                 n_new = self._join_pool(kernel.reservation_of, t_end, all_due=policy is None)
-                occupancy = self._occupancy(taxis)
+                occupancy, idle = self._occupancy(taxis), self._idle_share(taxis)
                 if policy is None:
                     self._time_out(kernel, t_end)
                     self.emit(EpochDone(t_end, n_new, len(self.ledger.in_state(State.WAITING)),
-                                        occupancy=occupancy))  # fmt: skip
+                                        occupancy=occupancy, idle_share=idle))  # fmt: skip
                     continue
                 self._phase(t_end, k, "repair")
                 self._repair(kernel, taxis, t_end)
@@ -308,7 +308,7 @@ class EpochLoop:
                     t_end, n_new, rec.n_pool, rec.n_rv_edges, rec.n_trips, round(rec.ilp_s, 4),
                     round(rec.total_s, 4), round(rec.objective, 2), rec.n_assigned,
                     rec.n_rebalanced, rec.n_rejected, rec.n_reroute_failed, skipped,
-                    rec.ilp_status, occupancy,
+                    rec.ilp_status, occupancy, idle,
                 ))  # fmt: skip
                 if rec.ilp_status != "optimal":
                     self.emit(Fault(t_end, "ilp_fallback", detail=rec.ilp_status))
@@ -450,6 +450,12 @@ class EpochLoop:
         operating = [tx for tx in taxis if tx.persons or tx.id in committed]
         planned = sum(len(tx.persons) + len(committed.get(tx.id, ())) for tx in operating)
         return planned / len(operating) if operating else 0.0
+
+    def _idle_share(self, taxis: list[Taxi]) -> float:
+        """The share of the taxis in SUMO with nobody on board or due (the idle fleet)."""
+        committed = self.ledger.committed_to()
+        idle = sum(1 for tx in taxis if not tx.persons and tx.id not in committed)
+        return idle / len(taxis) if taxis else 0.0
 
     def _repair(self, kernel: SumoKernel, taxis: list[Taxi], t_s: float) -> None:
         """Put right what SUMO did to the fleet since the last epoch (DESIGN.md 6)."""

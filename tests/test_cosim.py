@@ -24,6 +24,7 @@ SUMMARY_KEYS = {
     "customers_per_vehicle_mean", "distance_per_served_km", "vkt_km", "empty_km", "fleet_size",
     "vehicles_used", "epochs", "dispatch_time_p50_s", "dispatch_time_p95_s", "sim_time_s",
     "wall_time_s", "policy", "travel_times", "network", "seed", "status", "faults",
+    "idle_share_mean",
 }  # fmt: skip
 CAPACITY = 2
 
@@ -102,6 +103,26 @@ def test_pickups_and_dropoffs_match_sumo(reactive_run: Path) -> None:
         assert r["vehicle"] == vehicle
         wait = float(r["t_pickup"]) - float(r["t_request"])
         assert wait == pytest.approx(float(r["wait_s"]), abs=0.02)
+
+
+def test_the_idle_share_leaves_out_the_taxis_sumo_has_carrying(reactive_run: Path) -> None:
+    """At each epoch a taxi SUMO has a rider in is not idle (one boarding at that very
+    instant may not show yet); the summary's mean is over the request window's epochs."""
+    summary = json.loads((reactive_run / "summary.json").read_text())
+    fleet = summary["fleet_size"]
+    rides = list(sumo_rides(reactive_run).values())
+    with open(reactive_run / "epochs.csv", newline="") as stream:
+        epochs = [(float(r["t"]), float(r["idle_share"])) for r in csv.DictReader(stream)]
+    busy_epochs = 0
+    for t, idle in epochs:
+        carrying = {v for depart, arrival, v in rides if depart < t < arrival}
+        busy_epochs += bool(carrying)
+        assert 0.0 <= idle <= 1.0 - len(carrying) / fleet + 1e-9
+    assert busy_epochs > 0
+    config = load_config(reactive_run / "config.toml")
+    end = config.sim.begin_s + config.sim.duration_s
+    window = [idle for t, idle in epochs if config.sim.begin_s < t <= end]
+    assert summary["idle_share_mean"] == pytest.approx(sum(window) / len(window), abs=1e-3)
 
 
 def test_capacity_never_exceeded_in_sumo_output(reactive_run: Path) -> None:
