@@ -194,14 +194,19 @@ def run_task(config_toml: str, run_dir: str, log_path: str) -> dict[str, Any]:
     config_path = Path(log_path).with_suffix(".toml")
     ensure_output_dir(config_path.parent)
     write_text_atomic(config_path, config_toml)
+    pid_path = Path(log_path).with_suffix(".pid")
     with open(log_path, "w", encoding="utf-8") as log:
-        proc = subprocess.run(
+        proc = subprocess.Popen(
             [sys.executable, "-m", "cosim.cli", "run", "-c", str(config_path), "--out", str(run)],
-            stdout=log, stderr=subprocess.PIPE, text=True, check=False,
+            stdout=log, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        log.write(proc.stderr)
+        # An interrupted sweep stops its runs through this (`_stop_runs`).
+        write_text_atomic(pid_path, str(proc.pid))
+        _, stderr = proc.communicate()
+        pid_path.unlink(missing_ok=True)
+        log.write(stderr)
     summary = _summary(run)
-    lines = [line for line in proc.stderr.replace("\r", "\n").splitlines() if line.strip()]
+    lines = [line for line in stderr.replace("\r", "\n").splitlines() if line.strip()]
     error = "" if proc.returncode == 0 else (lines[-1].strip() if lines else "")
     status = summary.get("status", "failed") if summary else "failed"
     return {"status": status, "exit_status": proc.returncode, "error": error, **_scalars(summary)}
@@ -291,20 +296,74 @@ def run_sweep(
                 pure=False, retries=0,
             )  # fmt: skip
             futures[future] = run
-        for future in as_completed(futures):
-            run = futures[future]
-            try:
-                rows[run.run_id] = future.result()
-            except Exception as exc:  # the task itself failed (a worker died, say)
-                rows[run.run_id] = {"status": "failed", "exit_status": "",
-                                    "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
-            if rows[run.run_id]["status"] == "complete":
-                _adopt(waiting_for, run.run_id, out)
+        try:
+            for future in as_completed(futures):
+                run = futures[future]
+                try:
+                    rows[run.run_id] = future.result()
+                except Exception as exc:  # the task itself failed (a worker died, say)
+                    rows[run.run_id] = {"status": "failed", "exit_status": "",
+                                        "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+                if rows[run.run_id]["status"] == "complete":
+                    _adopt(waiting_for, run.run_id, out)
+                _write_rows(out, sweep, rows)
+                bar.update(1)
+                failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
+                bar.set_postfix(failed=failed)
+        except KeyboardInterrupt:
+            # The runs under way stop as `cosim run` does on Ctrl-C (their outputs say
+            # interrupted); the sweep's table says so, and a re-run goes on from there.
+            _stop_runs(out)
+            for run in todo:
+                if rows[run.run_id]["status"] == "pending":
+                    summary = _summary(out / "runs" / run.run_id)
+                    if summary.get("status") == "interrupted":
+                        rows[run.run_id] = {"status": "interrupted", "exit_status": "",
+                                            "error": "the sweep was interrupted",
+                                            **_scalars(summary)}  # fmt: skip
             _write_rows(out, sweep, rows)
-            bar.update(1)
-            failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
-            bar.set_postfix(failed=failed)
+            for future in futures:
+                future.cancel()
+            raise
     return _ordered(sweep, rows)
+
+
+def _stop_runs(out: Path, *, grace_s: float = 90.0) -> None:
+    """SIGINT the sweep's runs under way on this host, and wait for them to end. From a
+    terminal they have had the SIGINT already (the process group gets it); a second
+    would make them stop at once, without their outputs."""
+    import signal
+    import time
+
+    pids = []
+    for path in (out / "logs").glob("*.pid"):
+        try:
+            pid = int(path.read_text())
+            if not _foreground():
+                os.kill(pid, signal.SIGINT)
+            pids.append(pid)
+        except (OSError, ValueError):  # gone already, or on another host
+            continue
+    deadline = time.monotonic() + grace_s
+    while pids and time.monotonic() < deadline:
+        time.sleep(0.5)
+        pids = [p for p in pids if _alive(p)]
+
+
+def _foreground() -> bool:
+    """Whether this process is in the foreground of its terminal (Ctrl-C reaches all)."""
+    try:
+        return os.tcgetpgrp(sys.stdin.fileno()) == os.getpgrp()
+    except OSError:  # no terminal
+        return False
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    return True
 
 
 def _references(runs: Sequence[SweepRun]) -> dict[str, list[Config]]:

@@ -253,3 +253,48 @@ def test_an_oracle_run_takes_its_profile_from_the_sweeps_dynamic_run(
     np.testing.assert_array_equal(load_profile(cached, graph).times_s, own.times_s)
     oracle_summary = json.loads((out / "runs" / oracle.run_id / "summary.json").read_text())
     assert oracle_summary["status"] == "complete" and oracle_summary["travel_times"] == "oracle"
+
+
+def test_an_interrupted_sweep_stops_its_runs_and_resumes(small_town: Path, tmp_path: Path) -> None:
+    """SIGINT to the sweep (not from a terminal): the runs under way stop cleanly and are
+    rows marked interrupted, nothing is left running, and a re-run finishes them."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    text = _town_sweep(tmp_path, small_town).read_text().split("[[group]]")[0]
+    path = _write(tmp_path / "long.toml", text.replace('"sim.duration_s" = 300',
+                                                        '"sim.duration_s" = 1800') + """
+[seeds]
+"sim.seed" = [11, 12, 13]
+""")  # fmt: skip
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "sweep", "-c", str(path),
+                             "--out", str(out), "--workers", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 300
+    pids: dict[str, int] = {}
+    while time.monotonic() < deadline and not pids:
+        pids = {p.stem: int(p.read_text()) for p in (out / "logs").glob("*.pid") if p.read_text()}
+        time.sleep(0.2)
+    assert pids, "no run started"
+    time.sleep(3)  # into the run
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 130, stderr
+    for pid in pids.values():
+        with pytest.raises(OSError):
+            os.kill(pid, 0)  # the run stopped too
+    with open(out / "sweep.csv", newline="") as stream:
+        status = {r["run_id"]: r["status"] for r in csv.DictReader(stream)}
+    (stopped,) = pids
+    assert status[stopped] == "interrupted"
+    assert set(status.values()) <= {"complete", "interrupted", "pending"}
+    summary = json.loads((out / "runs" / stopped / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    again = run_cli("sweep", "-c", path, "--out", out, "--workers", "2", timeout=900)
+    assert again.returncode == 0, again.stderr
+    with open(out / "sweep.csv", newline="") as stream:
+        assert {r["status"] for r in csv.DictReader(stream)} == {"complete"}
