@@ -313,14 +313,13 @@ def run_sweep(
         except KeyboardInterrupt:
             # The runs under way stop as `cosim run` does on Ctrl-C (their outputs say
             # interrupted); the sweep's table says so, and a re-run goes on from there.
-            _stop_runs(out)
+            under_way = _stop_runs(out)
             for run in todo:
-                if rows[run.run_id]["status"] == "pending":
+                if rows[run.run_id]["status"] == "pending" and run.run_id in under_way:
                     summary = _summary(out / "runs" / run.run_id)
-                    if summary.get("status") == "interrupted":
-                        rows[run.run_id] = {"status": "interrupted", "exit_status": "",
-                                            "error": "the sweep was interrupted",
-                                            **_scalars(summary)}  # fmt: skip
+                    rows[run.run_id] = {**_scalars(summary), "status": "interrupted",
+                                        "exit_status": "",
+                                        "error": "the sweep was interrupted"}  # fmt: skip
             _write_rows(out, sweep, rows)
             for future in futures:
                 future.cancel()
@@ -328,26 +327,28 @@ def run_sweep(
     return _ordered(sweep, rows)
 
 
-def _stop_runs(out: Path, *, grace_s: float = 90.0) -> None:
-    """SIGINT the sweep's runs under way on this host, and wait for them to end. From a
-    terminal they have had the SIGINT already (the process group gets it); a second
-    would make them stop at once, without their outputs."""
+def _stop_runs(out: Path, *, grace_s: float = 90.0) -> set[str]:
+    """SIGINT the sweep's runs under way on this host, wait for them to end, and return
+    their ids. From a terminal they have had the SIGINT already (the process group
+    gets it); a second would make them stop at once, without their outputs."""
     import signal
     import time
 
-    pids = []
+    pids, runs = [], set()
     for path in (out / "logs").glob("*.pid"):
         try:
             pid = int(path.read_text())
             if not _foreground():
                 os.kill(pid, signal.SIGINT)
             pids.append(pid)
+            runs.add(path.stem)
         except (OSError, ValueError):  # gone already, or on another host
             continue
     deadline = time.monotonic() + grace_s
     while pids and time.monotonic() < deadline:
         time.sleep(0.5)
         pids = [p for p in pids if _alive(p)]
+    return runs
 
 
 def _foreground() -> bool:

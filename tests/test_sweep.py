@@ -280,7 +280,10 @@ def test_an_interrupted_sweep_stops_its_runs_and_resumes(small_town: Path, tmp_p
         pids = {p.stem: int(p.read_text()) for p in (out / "logs").glob("*.pid") if p.read_text()}
         time.sleep(0.2)
     assert pids, "no run started"
-    time.sleep(3)  # into the run
+    (stopped,) = pids
+    events = out / "runs" / stopped / "events.jsonl"
+    while time.monotonic() < deadline and not (events.exists() and events.stat().st_size > 2000):
+        time.sleep(0.2)  # into the simulation
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 130, stderr
@@ -289,7 +292,6 @@ def test_an_interrupted_sweep_stops_its_runs_and_resumes(small_town: Path, tmp_p
             os.kill(pid, 0)  # the run stopped too
     with open(out / "sweep.csv", newline="") as stream:
         status = {r["run_id"]: r["status"] for r in csv.DictReader(stream)}
-    (stopped,) = pids
     assert status[stopped] == "interrupted"
     assert set(status.values()) <= {"complete", "interrupted", "pending"}
     summary = json.loads((out / "runs" / stopped / "summary.json").read_text())
