@@ -212,6 +212,17 @@ def run_task(config_toml: str, run_dir: str, log_path: str) -> dict[str, Any]:
     return {"status": status, "exit_status": proc.returncode, "error": error, **_scalars(summary)}
 
 
+def _recorded_rows(path: Path, sweep: Sweep) -> dict[str, dict[str, Any]]:
+    """The complete rows of an earlier `sweep.csv` in the same place, by run id,
+    without the columns the sweep writes from the configuration."""
+    if not path.is_file():
+        return {}
+    drop = {"run_id", "group", *sweep.varied}
+    return {row["run_id"]: {k: v for k, v in row.items() if k not in drop and v != ""}
+            for row in read_sweep_csv(path)
+            if row.get("status") == "complete" and row.get("run_id")}  # fmt: skip
+
+
 def _summary(run_dir: Path) -> dict[str, Any]:
     try:
         data = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
@@ -266,11 +277,16 @@ def run_sweep(
     )
     rows: dict[str, dict[str, Any]] = {}
     todo: list[SweepRun] = []
+    recorded = _recorded_rows(out / SWEEP_CSV, sweep)
     for run in sweep.runs:
         summary = _summary(out / "runs" / run.run_id)
         if summary.get("status") == "complete":
             rows[run.run_id] = {"status": "complete", "exit_status": 0, "error": "",
                                 **_scalars(summary)}  # fmt: skip
+        elif run.run_id in recorded:
+            # A complete row whose run directory is gone (a study carried from one
+            # machine to another keeps only its table): its figures stand.
+            rows[run.run_id] = recorded[run.run_id]
         else:
             rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
             todo.append(run)

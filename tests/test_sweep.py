@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -222,6 +223,17 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     assert runs.returncode == 0, runs.stderr
     assert "reactive/dynamic background_scale=0.0" in runs.stdout
     assert "background_scale=0.3" in runs.stdout
+    # A study carried elsewhere keeps only its table: a complete row stands without its
+    # run folder and is not run again.
+    shutil.rmtree(out / "runs" / rows[0]["run_id"])
+    kept = run_cli("sweep", "-c", path, "--out", out, "--workers", "1", timeout=900)
+    assert kept.returncode == 1 and "2 of 3 runs complete" in kept.stdout
+    assert not (out / "runs" / rows[0]["run_id"]).exists()
+    with open(out / "sweep.csv", newline="") as stream:
+        after = list(csv.DictReader(stream))
+    assert [r["status"] for r in after] == ["complete", "complete", "failed"]
+    assert after[0]["ontime_rate"] == rows[0]["ontime_rate"]
+    assert after[0]["traffic.background_scale"] == rows[0]["traffic.background_scale"]
 
 
 def test_an_oracle_run_takes_its_profile_from_the_sweeps_dynamic_run(
