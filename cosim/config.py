@@ -41,7 +41,7 @@ class DemandConfig:
     trips_per_hour: float = 112_500.0  # 4% of it gives 37.5 requests per 30 s
     mod_share: float = 0.04
     seed: int = 1
-    training_seed: int = 2  # the sample q is estimated from
+    training_seed: int = 2  # the sample q is estimated from; default demand.seed + 1
     profile: str = "evening_peak"  # or "flat"
     begin_s: float = HOUR_17_S
     end_s: float = HOUR_17_S + 3600.0
@@ -274,6 +274,13 @@ def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, origin: str) -> Config
             typed[key] = _coerce(value, kinds[key], f"{where}: {name}.{key}")
             _check_range(name, key, typed[key], where)
         sections[name] = dataclasses.replace(cls, **typed)
+    demand = raw.get("demand", {})
+    if "seed" in demand and "training_seed" not in demand:
+        # The training sample is another draw of the same demand: by default the seed
+        # after the simulated one, so a sweep over demand seeds never meets it.
+        sections["demand"] = dataclasses.replace(
+            sections["demand"], training_seed=sections["demand"].seed + 1
+        )
     config = Config(**sections)
     _check_consistency(config, origin)
     return config
@@ -330,6 +337,11 @@ def _check_consistency(config: Config, origin: str) -> None:
         raise ConfigError(f"{origin}: demand.end_s must be after demand.begin_s")
     if d.mod_share == 0:
         raise ConfigError(f"{origin}: demand.mod_share must be positive")
+    if d.training_seed == d.seed and disp.policy == "dpgmm":
+        raise ConfigError(
+            f"{origin}: demand.training_seed must differ from demand.seed ({d.seed}): "
+            "dpgmm knows the demand's distribution, not its draw"
+        )
     # The run dispatches at the end of every epoch but the last, so a horizon of one
     # epoch or less would never dispatch a request.
     if not sim.duration_s > disp.epoch_s:

@@ -109,3 +109,15 @@ def test_paths_are_relative_to_where_they_were_set(
     assert load_config(dumped).demand.source == str(elsewhere / "other.csv")
     # The bundled network resolves from anywhere.
     assert (load_config().resolve("networks/annarbor") / "network.net.xml.gz").exists()
+
+
+def test_the_training_seed_follows_the_demand_seed() -> None:
+    """By default q's training sample is the draw after the simulated one; set, it stays."""
+    assert load_config(None, []).demand.training_seed == 2  # the default scenario's
+    assert load_config(None, ["demand.seed=2"]).demand.training_seed == 3
+    assert load_config(None, ["demand.seed=2", "demand.training_seed=7"]).demand.training_seed == 7
+    with pytest.raises(ConfigError, match="training_seed must differ"):
+        load_config(None, ["demand.seed=4", "demand.training_seed=4", "dispatch.policy=dpgmm"])
+    config = load_config(None, ["demand.seed=4", "demand.training_seed=4",
+                                "dispatch.policy=reactive"])  # fmt: skip
+    assert config.demand.training_seed == 4  # reactive never draws the sample
