@@ -1,0 +1,252 @@
+"""The paper's results beside ours, over seeds: writes OUT/paper.md and OUT/paper/*.png.
+
+Huang and Peng report, on their Ann Arbor network: MDS MAPE 5% at 18 dims, K = 30
+regions, in-cluster travel time more than 10% below the geometric baseline, a
+per-cluster standard deviation of 11.82 s against 16.88 s; and, for 900 vehicles
+of capacity 4 over 30 minutes (Fig. 7), all customers served, 87% within the
+limits, more customers per vehicle, less distance per served customer and a
+larger idle fleet with DPGMM than with the reactive policy, at 12% more mean wait.
+
+This tool runs, at every seed of --seeds:
+
+- the partition of the default network (`partition.seed`);
+- a sweep (`cosim.sweep`, resumable, in --sweep-dir): `reactive` and `dpgmm`,
+  each on `static` (the paper's assumption) and the default travel times; and
+  `dpgmm` at each `dispatch.w_r` of --w-r, at the default fleet and at
+  --small-fleet (where rides are shared);
+
+then writes each figure as the paper's, ours (mean and 95% t-interval over the
+seeds), the difference, and a word on why (`NOTES`, written from the results).
+
+Usage: python tools/reproduce_paper.py [--seeds 0 1 2 3 4] [--w-r 0 0.2 1 5 20]
+       [--fleet 900] [--small-fleet 300] [--workers N] [--sweep-dir DIR]
+       [--out results/reference] [--skip-partition] [--set KEY=VALUE ...]
+       (--set: any key but fleet.size, which --fleet and --small-fleet set)
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cosim._io import ensure_output_dir, write_text_atomic
+from cosim.config import load_config
+from cosim.report import Estimate, estimate, number
+from cosim.sweep import load_sweep, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = {
+    "mape": 0.05, "k": 30, "tt_below_kmeans": 0.10, "std_dpgmm_s": 11.82, "std_kmeans_s": 16.88,
+    "served": 1.0, "ontime_static": 0.87, "wait_change": 0.12,
+}  # fmt: skip
+# A word on why ours differs, per row; written after looking at the results.
+NOTES: dict[str, str] = {}
+
+
+def _partition_rows(seeds: Sequence[int], sets: list[str]) -> dict[str, list[float]]:
+    from cosim.partition.pipeline import run_partition
+
+    out: dict[str, list[float]] = {k: [] for k in ("mape", "k", "tt_dp", "tt_km", "std_dp",
+                                                   "std_km")}  # fmt: skip
+    for seed in seeds:
+        config = load_config(None, [*sets, f"partition.seed={seed}"])
+        s = run_partition(config, progress=True).summary
+        k = s["dpgmm"]["n_clusters"]
+        rows = {(r["method"], r["space"]): r for r in s["comparison"] if r["k"] == k}
+        dp, km = rows[("dpgmm", "mds")], rows.get(("kmeans", "cartesian"), {})
+        out["mape"].append(s["mds"]["mape"])
+        out["k"].append(k)
+        out["tt_dp"].append(number(dp.get("mean_tt_to_center_s")))
+        out["tt_km"].append(number(km.get("mean_tt_to_center_s")))
+        out["std_dp"].append(number(dp.get("std_cluster_tt_s")))
+        out["std_km"].append(number(km.get("std_cluster_tt_s")))
+    return out
+
+
+def _sweep_file(path: Path, seeds: Sequence[int], w_r: Sequence[float], fleets: Sequence[int],
+                sets: list[str]) -> Path:  # fmt: skip
+    fixed = "\n".join(f'"{k}" = {_literal(v)}' for k, v in (s.split("=", 1) for s in sets))
+    text = f"""seeds = {list(seeds)}
+[set]
+{fixed}
+
+[[group]]
+name = "fig7"
+set = {{ "fleet.size" = {fleets[0]} }}
+product = {{ "dispatch.policy" = ["reactive", "dpgmm"], "dispatch.travel_times" = ["static", "predictive"] }}
+
+[[group]]
+name = "w_r"
+set = {{ "dispatch.policy" = "dpgmm" }}
+product = {{ "dispatch.w_r" = {[float(w) for w in w_r]}, "fleet.size" = {list(fleets)} }}
+"""  # noqa: E501
+    write_text_atomic(path, text)
+    return path
+
+
+def _literal(text: str) -> str:
+    try:
+        json.loads(text)
+        return text
+    except ValueError:
+        return json.dumps(text)
+
+
+def _runs(rows: list[dict[str, Any]], **match: Any) -> list[dict[str, Any]]:
+    return [r for r in rows if r["status"] == "complete"
+            and all(str(r.get(k)) == str(v) for k, v in match.items())]  # fmt: skip
+
+
+def _est(rows: list[dict[str, Any]], key: str) -> Estimate:
+    return estimate([number(r.get(key)) for r in rows])
+
+
+def _ontime_waits(sweep_dir: Path, rows: list[dict[str, Any]]) -> list[float]:
+    """The waits of the customers served within both limits, over the runs."""
+    waits = []
+    for r in rows:
+        config = load_config(sweep_dir / "runs" / r["run_id"] / "config.toml")
+        with open(sweep_dir / "runs" / r["run_id"] / "requests.csv", newline="") as stream:
+            for q in csv.DictReader(stream):
+                if (q["status"] == "served" and float(q["wait_s"]) <= config.dispatch.max_wait_s
+                        and float(q["delay_s"]) <= config.dispatch.max_delay_s):  # fmt: skip
+                    waits.append(float(q["wait_s"]))
+    return waits
+
+
+def _pct(e: Estimate) -> str:
+    if e.n < 2:
+        return f"{100 * e.mean:.1f}%"
+    return f"{100 * e.mean:.1f}% ± {100 * e.half_width:.1f}"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--w-r", type=float, nargs="+", default=[0.0, 0.2, 1.0, 5.0, 20.0])
+    parser.add_argument("--fleet", type=int, default=900, help="the paper's fleet")
+    parser.add_argument("--small-fleet", type=int, default=300)
+    parser.add_argument("--workers", type=int)
+    parser.add_argument("--sweep-dir", type=Path, default=ROOT / "results" / "sweeps" / "paper")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "reference")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--skip-partition", action="store_true")
+    args = parser.parse_args()
+    out = ensure_output_dir(args.out)
+    figures = ensure_output_dir(out / "paper")
+    part = None if args.skip_partition else _partition_rows(args.seeds, args.set)
+    path = _sweep_file(ensure_output_dir(args.sweep_dir) / "paper_sweep.toml", args.seeds,
+                       args.w_r, (args.fleet, args.small_fleet), args.set)  # fmt: skip
+    rows = run_sweep(load_sweep(path), args.sweep_dir, workers=args.workers)
+    lines = ["# The paper, side by side", "",
+             f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over them. "
+             f"Made by `python tools/reproduce_paper.py` (sweep in {args.sweep_dir}).", "",
+             "| figure | paper | ours | difference | why |", "|---|---|---|---|---|"]  # fmt: skip
+
+    def row(key: str, name: str, paper: str, ours: str, diff: str) -> None:
+        lines.append(f"| {name} | {paper} | {ours} | {diff} | {NOTES.get(key, '')} |")
+
+    if part is not None:
+        mape, k = estimate(part["mape"]), estimate(part["k"])
+        below = estimate([1 - d / m for d, m in zip(part["tt_dp"], part["tt_km"], strict=True)])
+        std_dp, std_km = estimate(part["std_dp"]), estimate(part["std_km"])
+        row("mape", "MDS MAPE at 18 dims", "5%", _pct(mape), f"{100 * (mape.mean - 0.05):+.2f} pt")
+        row("k", "K (regions)", "30", str(k), f"{k.mean - 30:+.1f}")
+        row("tt", "in-cluster travel time, DPGMM below k-means at the same K", "> 10%",
+            _pct(below), f"{100 * (below.mean - 0.10):+.1f} pt")  # fmt: skip
+        row("std", "per-cluster std, DPGMM / k-means (s)", "11.82 / 16.88",
+            f"{std_dp} / {std_km}", f"{std_dp.mean - 11.82:+.1f} / {std_km.mean - 16.88:+.1f}")
+    for mode in ("static", "predictive"):
+        re, dp = _runs(rows, group="fig7", policy="reactive", travel_times=mode), \
+            _runs(rows, group="fig7", policy="dpgmm", travel_times=mode)  # fmt: skip
+        if not re or not dp:
+            continue
+        tag = f" ({mode})"
+        for key, name in (("customers_per_vehicle_mean", "customers per vehicle"),
+                          ("distance_per_served_km", "km per served customer"),
+                          ("idle_share_mean", "idle share of the fleet")):  # fmt: skip
+            a, b = _est(re, key), _est(dp, key)
+            paper = {"customers_per_vehicle_mean": "DPGMM higher",
+                     "distance_per_served_km": "DPGMM lower",
+                     "idle_share_mean": "DPGMM larger"}[key]  # fmt: skip
+            row(key + mode, f"{name}: reactive / dpgmm{tag}", paper, f"{a} / {b}",
+                f"{b.mean - a.mean:+.3f}")  # fmt: skip
+        served = _est(dp, "service_rate")
+        row("served" + mode, f"served share, dpgmm{tag}", "100%", _pct(served),
+            f"{100 * (served.mean - 1):+.1f} pt")  # fmt: skip
+        ontime = _est(dp, "ontime_rate")
+        row("ontime" + mode, f"on-time share, dpgmm{tag}", "87% (static)", _pct(ontime),
+            f"{100 * (ontime.mean - 0.87):+.1f} pt")  # fmt: skip
+        change = estimate([number(b["wait_mean_s"]) / number(a["wait_mean_s"]) - 1
+                           for a in re for b in dp if a["sim.seed"] == b["sim.seed"]])  # fmt: skip
+        row("wait" + mode, f"mean wait, dpgmm over reactive{tag}", "+12%", _pct(change),
+            f"{100 * (change.mean - 0.12):+.1f} pt")  # fmt: skip
+        _wait_figure(figures / f"fig7c_{mode}.png", _ontime_waits(args.sweep_dir, re),
+                     _ontime_waits(args.sweep_dir, dp), mode)  # fmt: skip
+    lines += ["", "## dispatch.w_r (dpgmm)", "",
+              "| fleet | w_r | customers per vehicle | km per served customer | mean wait (s) "
+              "| idle share |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for fleet in (args.fleet, args.small_fleet):
+        for w in args.w_r:
+            runs = _runs(rows, group="w_r", **{"fleet.size": fleet, "dispatch.w_r": float(w)})
+            cells = [str(_est(runs, k)) for k in ("customers_per_vehicle_mean",
+                     "distance_per_served_km", "wait_mean_s", "idle_share_mean")]  # fmt: skip
+            lines.append(f"| {fleet} | {w:g} | " + " | ".join(cells) + " |")
+    _w_r_figure(figures / "w_r.png", rows, args.w_r, (args.fleet, args.small_fleet))
+    write_text_atomic(out / "paper.md", "\n".join(lines) + "\n")
+    print(json.dumps({"tool": "reproduce_paper", "runs": len(rows),
+                      "complete": sum(r["status"] == "complete" for r in rows),
+                      "wrote": str(out / "paper.md")}))  # fmt: skip
+    return 0
+
+
+def _wait_figure(path: Path, reactive: list[float], dpgmm: list[float], mode: str) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    bins = [float(b) for b in np.linspace(0, max([*reactive, *dpgmm, 1.0]), 25)]
+    ax.hist([reactive, dpgmm], bins=bins, label=["reactive", "dpgmm"], density=True)
+    ax.set_xlabel("wait of customers served on time (s)")
+    ax.set_ylabel("density")
+    ax.set_title(f"paper Fig. 7(c), {mode} travel times")
+    ax.legend()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _w_r_figure(path: Path, rows: list[dict[str, Any]], w_r: Sequence[float],
+                fleets: Sequence[int]) -> None:  # fmt: skip
+    import matplotlib.pyplot as plt
+
+    keys = [("customers_per_vehicle_mean", "customers per vehicle"),
+            ("distance_per_served_km", "km per served customer"),
+            ("wait_mean_s", "mean wait (s)"), ("idle_share_mean", "idle share")]  # fmt: skip
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6))
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        for fleet in fleets:
+            ests = [_est(_runs(rows, group="w_r", **{"fleet.size": fleet,
+                                                     "dispatch.w_r": float(w)}), key)
+                    for w in w_r]  # fmt: skip
+            mean = np.array([e.mean for e in ests])
+            half = np.array([e.half_width if e.n > 1 else 0.0 for e in ests])
+            (line,) = ax.plot(range(len(w_r)), mean, marker="o", label=f"{fleet} taxis")
+            ax.fill_between(range(len(w_r)), mean - half, mean + half, alpha=0.15,
+                            color=line.get_color())  # fmt: skip
+        ax.set_xticks(range(len(w_r)), [f"{w:g}" for w in w_r])
+        ax.set_xlabel("dispatch.w_r")
+        ax.set_title(title)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
