@@ -60,6 +60,7 @@ class SweepRun:
     group: str
     varied: dict[str, Any]  # the varied keys and seeds of this run, "section.key" -> value
     config: Config
+    replicate: int = 0  # which of its group's seed sets it runs
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,7 @@ def load_sweep(path: str | Path) -> Sweep:
         ]
         for combo in itertools.product(*product.values()):
             for zrow in zip_rows or [{}]:
-                for seed in seeds:
+                for replicate, seed in enumerate(seeds):
                     values = {**dict(zip(product, combo, strict=True)), **zrow, **seed}
                     config = load_config(base_path, settings={**fixed, **values},
                                          settings_from=path)  # fmt: skip
@@ -132,7 +133,7 @@ def load_sweep(path: str | Path) -> Sweep:
                     if run_id in seen:  # two groups asked for one run: it runs once
                         continue
                     seen.add(run_id)
-                    runs.append(SweepRun(run_id, name, values, config))
+                    runs.append(SweepRun(run_id, name, values, config, replicate))
     for key in SEED_KEYS:
         if any(key in r.varied for r in runs):
             varied.append(key)
@@ -187,13 +188,23 @@ def _seed_sets(seeds: Any, where: str) -> list[dict[str, int]]:
     return [dict(zip(values, combo, strict=True)) for combo in itertools.product(*values.values())]
 
 
-def run_task(config_toml: str, run_dir: str, log_path: str) -> dict[str, Any]:
+def run_task(
+    config_toml: str, run_dir: str, log_path: str, reference_dir: str | None = None,
+    after: Any = None,
+) -> dict[str, Any]:  # fmt: skip
     """One run of a sweep, in a subprocess: its row of `sweep.csv` (without group and
-    varied keys). Runs on a Dask worker; needs only cosim installed there."""
+    varied keys). Runs on a Dask worker; needs only cosim installed there. A profile
+    mode's run takes its profile from `reference_dir` (the sweep's own run of its
+    reference, which Dask ran first: `after` is that task's row) where it completed."""
+    del after  # only there to order the tasks
     run = Path(run_dir)
     config_path = Path(log_path).with_suffix(".toml")
     ensure_output_dir(config_path.parent)
     write_text_atomic(config_path, config_toml)
+    if reference_dir is not None and _summary(Path(reference_dir)).get("status") == "complete":
+        from cosim.forecast import adopt_reference
+
+        adopt_reference(load_config(config_path), Path(reference_dir))
     pid_path = Path(log_path).with_suffix(".pid")
     with open(log_path, "w", encoding="utf-8") as log:
         proc = subprocess.Popen(
@@ -294,6 +305,8 @@ def run_sweep(
     # A profile mode's reference run is a dynamic run of the same setting; where the
     # sweep has that run, its profile is taken from it rather than run again.
     waiting_for = _references(todo)
+    needs = {run.run_id: ref for ref, configs in waiting_for.items() for run in todo
+             if run.config in configs}  # fmt: skip
     for run in sweep.runs:
         if rows[run.run_id]["status"] == "complete":
             _adopt(waiting_for, run.run_id, out)
@@ -304,14 +317,23 @@ def run_sweep(
     with _client(scheduler, workers) as client, bar:
         from dask.distributed import as_completed
 
-        futures = {}
-        for run in todo:
+        futures: dict[Any, SweepRun] = {}
+        by_id: dict[str, Any] = {}
+        # Every setting's first seed before any setting's second, so a sweep stopped
+        # early still covers its whole grid; a reference run before the runs it serves.
+        pending = {run.run_id for run in todo}
+        for run in sorted(todo, key=lambda r: (r.replicate, r.run_id in needs)):
+            ref = needs.get(run.run_id, "")
+            after = by_id.get(ref) if ref in pending else None
             future = client.submit(
                 run_task, dumps(run.config), str(out / "runs" / run.run_id),
-                str(out / "logs" / f"{run.run_id}.log"), key=f"cosim-run-{run.run_id}",
-                pure=False, retries=0,
+                str(out / "logs" / f"{run.run_id}.log"),
+                str(out / "runs" / ref) if after is not None else None, after,
+                key=f"cosim-run-{run.run_id}", pure=False, retries=0,
+                priority=-run.replicate,
             )  # fmt: skip
             futures[future] = run
+            by_id[run.run_id] = future
         try:
             for future in as_completed(futures):
                 run = futures[future]

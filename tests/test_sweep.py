@@ -253,7 +253,7 @@ def test_an_oracle_run_takes_its_profile_from_the_sweeps_dynamic_run(
 "sim.seed" = [7]
 """)
     out = tmp_path / "sweep"
-    result = run_cli("sweep", "-c", path, "--out", out, "--workers", "1", timeout=900)
+    result = run_cli("sweep", "-c", path, "--out", out, "--workers", "2", timeout=900)
     assert result.returncode == 0, result.stderr
     sweep = load_sweep(path)
     dynamic, oracle = sweep.runs
