@@ -34,6 +34,10 @@ def _import_net(args: argparse.Namespace) -> int:
         f"in {summary['import_seconds']} s"
     )
     print(f"wrote {args.out}/network.net.xml.gz, network.json, network.png")
+    if summary.get("route_files"):
+        # The scenario's own traffic becomes the background with one setting.
+        files = ",".join(summary["route_files"])
+        print(f"its traffic as the background: --set traffic.route_files={files}")
     return 0
 
 
@@ -46,8 +50,10 @@ def _config(args: argparse.Namespace, *extra: str) -> Config:
 def _demand(args: argparse.Namespace) -> int:
     from cosim.config import dumps
     from cosim.demand.build import build_demand, write_demand
+    from cosim.traffic.background import check_route_files
 
     config = _config(args, *(["demand.strict=true"] if args.strict else []))
+    check_route_files(config.traffic.route_files)
     demand = build_demand(config)
     summary = write_demand(demand, args.out, progress=True)
     write_text_atomic(Path(args.out) / "config.toml", dumps(config))
@@ -63,7 +69,8 @@ def _demand(args: argparse.Namespace) -> int:
             f"skipped {demand.report.skipped} of {demand.report.rows} request rows "
             f"(first: line {first_line}: {first_reason}); all are listed in demand.json"
         )
-    print(f"wrote {args.out}/requests.csv, background.rou.xml.gz, demand.png, demand.json")
+    background = "" if config.traffic.route_files else " background.rou.xml.gz,"
+    print(f"wrote {args.out}/requests.csv,{background} demand.png, demand.json")
     return 0
 
 
@@ -142,8 +149,10 @@ def _table(summaries: list[dict], labels: list[str]) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     from cosim.supervisor import run_supervised
+    from cosim.traffic.background import check_route_files
 
     config = _config(args)
+    check_route_files(config.traffic.route_files)  # before any work, as other bad input
     out = Path(args.out) if args.out else Path("results") / "runs" / config.run_id()
     outcome = run_supervised(config, out)
     label = f"{config.dispatch.policy}/{config.dispatch.travel_times}"
@@ -263,11 +272,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "import-net",
         help="import an OSM or SUMO network into a routable passenger network",
-        description="Import .osm, .osm.xml, .osm.gz, .osm.xml.gz, .net.xml or .net.xml.gz; "
+        description="Import .osm, .osm.xml, .osm.gz, .osm.xml.gz, .net.xml or .net.xml.gz, "
+        "or the net of a .sumocfg; "
         "keep the largest strongly connected passenger component; write "
         "DIR/network.net.xml.gz, DIR/network.json and DIR/network.png.",
     )
-    p.add_argument("input", help="network file")
+    p.add_argument("input", help="network file, or a SUMO configuration (its net-file)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.set_defaults(func=_import_net)
 

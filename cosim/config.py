@@ -69,6 +69,10 @@ class TrafficConfig:
     # one link this long leaves the simulation instead (taxis never do); 0 = never. Longer
     # than the slowest queues that still move (taxis spent up to 580 s on one link).
     jam_clear_s: float = 600.0
+    # A user's own SUMO routes or trips (.rou.xml, .trips.xml, plain or gzipped) as the
+    # background instead of the synthetic one; trips are routed once and cached. With
+    # them, background_scale defaults to 1 (their own volume).
+    route_files: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -139,7 +143,12 @@ class Config:
 
     def run_id(self) -> str:
         """A short hash of the canonical configuration: same scenario, same id."""
-        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        data = self.to_dict()
+        # Keys added later hash as before while unused, so earlier results keep their ids.
+        for (section, key), unused in _UNHASHED_WHEN.items():
+            if data[section].get(key) == unused:
+                del data[section][key]
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def resolve(self, path: str) -> Path:
@@ -158,14 +167,28 @@ def _sections() -> list[dataclasses.Field[Any]]:
 
 # Keys holding file paths: relative values are relative to the file that set them
 # (the working folder for --set), and are stored absolute so config.toml re-runs anywhere.
-_PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source")}
+_PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source"),
+              ("traffic", "route_files")}  # fmt: skip
+_UNHASHED_WHEN: dict[tuple[str, str], Any] = {("traffic", "route_files"): ()}
 
 
 def _absolute(section: str, key: str, value: Any, base: Path) -> Any:
-    if (section, key) not in _PATH_KEYS or not isinstance(value, str) or not value:
+    if (section, key) not in _PATH_KEYS:
+        return value
+    if (section, key) == ("traffic", "route_files"):
+        if isinstance(value, str):  # from --set: comma-separated
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if isinstance(value, list):
+            return [_absolute_path(v, base) if isinstance(v, str) and v else v for v in value]
+        return value
+    if not isinstance(value, str) or not value:
         return value
     if (section, key) == ("demand", "source") and value == "synthetic":
         return value
+    return _absolute_path(value, base)
+
+
+def _absolute_path(value: str, base: Path) -> str:
     p = Path(value).expanduser()
     if p.is_absolute():
         return str(p)
@@ -274,6 +297,10 @@ def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, origin: str) -> Config
             typed[key] = _coerce(value, kinds[key], f"{where}: {name}.{key}")
             _check_range(name, key, typed[key], where)
         sections[name] = dataclasses.replace(cls, **typed)
+    traffic = raw.get("traffic", {})
+    if "route_files" in traffic and sections["traffic"].route_files \
+            and "background_scale" not in traffic:  # fmt: skip
+        sections["traffic"] = dataclasses.replace(sections["traffic"], background_scale=1.0)
     demand = raw.get("demand", {})
     if "seed" in demand and "training_seed" not in demand:
         # The training sample is another draw of the same demand: by default the seed
@@ -287,6 +314,11 @@ def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, origin: str) -> Config
 
 
 def _coerce(value: Any, kind: type, where: str) -> Any:
+    if kind is tuple:  # a list of file names; on the command line, comma-separated
+        items = value.split(",") if isinstance(value, str) else value
+        if not isinstance(items, list) or not all(isinstance(v, str) for v in items):
+            raise ConfigError(f"{where} must be a list of file names, not {value!r}")
+        return tuple(v.strip() for v in items if v.strip())
     if kind is bool:
         if isinstance(value, bool):
             return value
@@ -379,4 +411,6 @@ def _toml_value(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, (int, float)):
         return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return json.dumps(value, ensure_ascii=False)  # a JSON string is a valid TOML basic string

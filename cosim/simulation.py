@@ -90,7 +90,7 @@ from cosim.forecast import (
 )
 from cosim.ledger import Ledger, Record, State
 from cosim.paths import TravelTimeOracle
-from cosim.traffic.background import routed_background
+from cosim.traffic.background import routed_background, user_background
 from cosim.traffic.speeds import SpeedSampler
 from cosim.traffic.sumo import SumoKernel, Taxi, fleet_run_options
 from cosim.traffic.traversals import (
@@ -193,7 +193,13 @@ class EpochLoop:
                 self.emit(Rejected(begin, rid, SAME_LINK))
         self.link_index = {lid: i for i, lid in enumerate(ids)}
         (self.out / TRAVERSALS_FILE).unlink(missing_ok=True)  # an earlier run's, appended to
-        routes, _ = routed_background(demand.trips, graph, demand.net_path, progress=self.progress)
+        if cfg.traffic.route_files:  # the user's own scenario is the background
+            routes = user_background(cfg.traffic.route_files, demand.net_path,
+                                     window_s=(begin - cfg.traffic.warmup_s, end + sim.drain_s),
+                                     progress=self.progress)  # fmt: skip
+        else:
+            routes = [routed_background(demand.trips, graph, demand.net_path,
+                                        progress=self.progress)[0]]  # fmt: skip
         # Both plan on link times as SUMO meso realizes them (segments of whole steps).
         self.truth = TravelTimeOracle(graph, meso=True)
         self.plan_oracle = (
@@ -210,7 +216,7 @@ class EpochLoop:
                    *self.sumo_options],
         )  # fmt: skip
         kernel = SumoKernel(
-            demand.net_path, ids, route_files=[routes], begin_s=begin - cfg.traffic.warmup_s,
+            demand.net_path, ids, route_files=routes, begin_s=begin - cfg.traffic.warmup_s,
             end_s=end + sim.drain_s + 1, scale=cfg.traffic.background_scale, seed=sim.seed,
             extra_options=options,
         )  # fmt: skip

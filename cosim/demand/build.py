@@ -130,7 +130,7 @@ def write_demand(demand: Demand, out_dir: str | Path, *, progress: bool = False)
     from tqdm import tqdm
 
     from cosim.plots import plot_demand
-    from cosim.traffic.background import count_vehicles, routed_background
+    from cosim.traffic.background import count_vehicles, routed_background, user_background
 
     out = ensure_output_dir(out_dir)
     config = demand.config
@@ -138,9 +138,16 @@ def write_demand(demand: Demand, out_dir: str | Path, *, progress: bool = False)
         write_requests_csv(out / "requests.csv", demand.requests, demand.graph)
         bar.update()
         bar.set_description("routing background")
-        routes, cached = routed_background(demand.trips, demand.graph, demand.net_path)
-        with atomic_path(out / "background.rou.xml.gz") as tmp:
-            shutil.copyfile(routes, tmp)
+        if config.traffic.route_files:  # the user's own: named in demand.json, not copied
+            sim = config.sim
+            files = user_background(config.traffic.route_files, demand.net_path, window_s=(
+                sim.begin_s - config.traffic.warmup_s, sim.begin_s + sim.duration_s + sim.drain_s))
+            cached = False
+        else:
+            routes, cached = routed_background(demand.trips, demand.graph, demand.net_path)
+            with atomic_path(out / "background.rou.xml.gz") as tmp:
+                shutil.copyfile(routes, tmp)
+            files = [routes]
         bar.update()
         bar.set_description("heat map")
         fig, _ = plot_demand(demand.graph, demand.trips)
@@ -151,8 +158,8 @@ def write_demand(demand: Demand, out_dir: str | Path, *, progress: bool = False)
     per_epoch = requests_per_epoch(
         demand.requests, begin_s=d.begin_s, end_s=d.end_s, epoch_s=config.dispatch.epoch_s
     )
-    n_background = int((~demand.trips.is_mod).sum())
-    routed = count_vehicles(routes)
+    n_background = 0 if config.traffic.route_files else int((~demand.trips.is_mod).sum())
+    routed = sum(count_vehicles(f) for f in files)
     summary = {
         "trips": n_background + len(demand.requests),
         "requests": len(demand.requests),
@@ -169,6 +176,7 @@ def write_demand(demand: Demand, out_dir: str | Path, *, progress: bool = False)
         "window_s": [d.begin_s, d.end_s],
         "network": str(demand.net_path),
         "routes_from_cache": cached,
+        "background_files": [str(f) for f in files],
     }
     if demand.report is not None:
         summary["request_rows"] = demand.report.rows

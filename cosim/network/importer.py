@@ -26,6 +26,7 @@ from cosim.network.netconvert import OSM_OPTIONS, osm_type_files, run_netconvert
 
 OSM_SUFFIXES = (".osm", ".osm.xml", ".osm.gz", ".osm.xml.gz")
 SUMO_SUFFIXES = (".net.xml", ".net.xml.gz")
+SUMOCFG_SUFFIX = ".sumocfg"
 NET_NAME = "network.net.xml.gz"
 
 # Removing the minor components can strand a few links whose only way out
@@ -38,13 +39,15 @@ MIN_COMPONENT_SHARE = 0.5
 
 
 def input_kind(path: Path) -> str:
-    """'osm' or 'sumo' from the file name; anything else is a NetworkError."""
+    """'osm', 'sumo' or 'sumocfg' from the file name; anything else is a NetworkError."""
     name = path.name.lower()
     if name.endswith(OSM_SUFFIXES):
         return "osm"
     if name.endswith(SUMO_SUFFIXES):
         return "sumo"
-    accepted = ", ".join(OSM_SUFFIXES + SUMO_SUFFIXES)
+    if name.endswith(SUMOCFG_SUFFIX):
+        return "sumocfg"
+    accepted = ", ".join((*OSM_SUFFIXES, *SUMO_SUFFIXES, SUMOCFG_SUFFIX))
     raise NetworkError(f"{path}: unknown network file type (accepted: {accepted})")
 
 
@@ -56,6 +59,12 @@ def import_network(
     source = Path(input_path)
     kind = input_kind(source)
     _check_readable(source)
+    scenario: dict[str, Any] = {}
+    if kind == "sumocfg":
+        net, routes = read_sumocfg(source)
+        scenario = {"sumocfg": str(source.resolve()), "route_files": [str(r) for r in routes]}
+        source, kind = net, input_kind(net)
+        _check_readable(source)
     if kind == "osm":
         _check_osm_root(source)
     ensure_output_dir(out_dir)
@@ -77,7 +86,30 @@ def import_network(
             )
         else:
             raw = source
-        return finish_network(raw, out_dir, source=str(source), work_dir=Path(tmp), started=started)
+        return finish_network(raw, out_dir, source=str(source), work_dir=Path(tmp),
+                              started=started, extra=scenario)  # fmt: skip
+
+
+def read_sumocfg(path: Path) -> tuple[Path, list[Path]]:
+    """The net file and route files a SUMO configuration names, relative to its folder."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise NetworkError(f"{path}: not a SUMO configuration ({exc})") from None
+
+    def values(option: str) -> list[Path]:
+        found = root.find(f"./input/{option}")
+        if found is None:
+            found = root.find(f".//{option}")
+        text = "" if found is None else found.get("value", "")
+        return [(path.parent / v.strip()).resolve() for v in text.split(",") if v.strip()]
+
+    nets = values("net-file")
+    if len(nets) != 1:
+        raise NetworkError(f"{path}: names no <net-file> (a SUMO configuration's input)")
+    return nets[0], values("route-files")
 
 
 def build_from_plain(
@@ -119,8 +151,10 @@ def finish_network(
     source: str,
     work_dir: Path,
     started: float,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Keep the largest strongly connected component of `raw_net` and write the outputs."""
+    """Keep the largest strongly connected component of `raw_net` and write the outputs
+    (network.json holds `extra` too)."""
     graph = load_link_graph(raw_net)
     if graph.n_links == 0:
         raise NetworkError(f"{source}: no drivable passenger roads")
@@ -163,6 +197,7 @@ def finish_network(
     graph = load_link_graph(out / NET_NAME)
     summary = network_summary(graph, source=source, raw_links=n_raw_links)
     summary["import_seconds"] = round(time.perf_counter() - started, 2)
+    summary.update(extra or {})
     write_json_atomic(out / "network.json", summary)
 
     from cosim.plots import plot_network  # matplotlib only when a map is drawn

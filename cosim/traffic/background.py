@@ -11,16 +11,20 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import math
 import os
 import shutil
 import subprocess
 import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from cosim import __version__
 from cosim._io import atomic_path, file_digest
 from cosim.demand.synthetic import Trips
-from cosim.errors import NetworkError
+from cosim.errors import ConfigError, NetworkError
 from cosim.graph import LinkGraph
 from cosim.network.netconvert import first_error, sumo_binary, sumo_version
 
@@ -76,24 +80,157 @@ def routed_background(
     with tempfile.TemporaryDirectory(prefix="cosim-route-") as tmp:
         trips_file = Path(tmp) / "trips.xml"
         trips_file.write_text(text, encoding="utf-8")
-        out = Path(tmp) / "routes.rou.xml.gz"
-        cmd = [
-            str(sumo_binary("duarouter")), "-n", str(net_path), "--route-files", str(trips_file),
-            "-o", str(out), *ROUTER_OPTIONS, "--routing-threads", str(os.cpu_count() or 1),
-        ]  # fmt: skip
-        from tqdm import tqdm
-
-        with tqdm(total=1, desc="routing background traffic (once)", disable=not progress) as bar:
-            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            bar.update()
-        if proc.returncode != 0:
-            raise NetworkError(f"{net_path}: duarouter failed: {first_error(proc.stderr)}")
-        with atomic_path(path) as tmp_path:
-            shutil.copyfile(out, tmp_path)
+        error = _duarouter(net_path, trips_file, path, desc="routing background traffic (once)",
+                           progress=progress)  # fmt: skip
+    if error is not None:
+        raise NetworkError(f"{net_path}: duarouter failed: {error}")
     return path, False
 
 
+def _duarouter(net_path: Path, routes: Path, out: Path, *, desc: str, progress: bool) -> str | None:
+    """Route `routes` on `net_path` into `out` (written atomically); duarouter's first
+    error if it failed."""
+    from tqdm import tqdm
+
+    with tempfile.TemporaryDirectory(prefix="cosim-route-") as tmp:
+        routed = Path(tmp) / "routes.rou.xml.gz"
+        cmd = [
+            str(sumo_binary("duarouter")), "-n", str(net_path), "--route-files", str(routes),
+            "-o", str(routed), *ROUTER_OPTIONS, "--routing-threads", str(os.cpu_count() or 1),
+        ]  # fmt: skip
+        with tqdm(total=1, desc=desc, disable=not progress) as bar:
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            bar.update()
+        if proc.returncode != 0:
+            return first_error(proc.stderr)
+        with atomic_path(out) as tmp_path:
+            shutil.copyfile(routed, tmp_path)
+    return None
+
+
 def count_vehicles(route_file: Path) -> int:
-    """Number of ``<vehicle`` elements in a (gzipped) route file."""
-    with gzip.open(route_file, "rt", encoding="utf-8") as stream:
+    """Number of ``<vehicle`` elements in a route file (gzipped or not)."""
+    opener = gzip.open if Path(route_file).suffix == ".gz" else open
+    with opener(route_file, "rt", encoding="utf-8") as stream:
         return sum(line.lstrip().startswith("<vehicle ") for line in stream)
+
+
+@dataclass(frozen=True)
+class RouteFileScan:
+    """What a user's route file holds, as far as the co-simulation cares."""
+
+    vehicles: int  # <vehicle> elements
+    unrouted: int  # <trip>, and <flow> without a route: duarouter must route them
+    flows: int
+    persons: int  # <person> and <personFlow>: refused (they could book the fleet)
+    depart_min_s: float
+    depart_max_s: float  # latest departure (a flow's end)
+
+
+def scan_route_file(path: Path) -> RouteFileScan:
+    """Count the demand elements of a SUMO route file (plain or gzipped)."""
+    counts = {"vehicle": 0, "unrouted": 0, "flow": 0, "person": 0}
+    lo, hi = math.inf, -math.inf
+    opener = gzip.open if path.suffix == ".gz" else open
+    try:
+        with opener(path, "rb") as stream:
+            depth_routed: list[bool] = []
+            for event, elem in ET.iterparse(stream, events=("start", "end")):
+                tag = elem.tag
+                if event == "start":
+                    if tag in ("vehicle", "trip", "flow"):
+                        depth_routed.append("route" in elem.attrib)
+                    elif tag == "route" and depth_routed:
+                        depth_routed[-1] = True
+                    continue
+                if tag in ("vehicle", "trip", "flow"):
+                    routed = depth_routed.pop()
+                    if tag == "vehicle":
+                        counts["vehicle"] += 1
+                    else:
+                        counts["flow"] += tag == "flow"
+                        counts["unrouted"] += tag == "trip" or not routed
+                    for key in ("depart", "begin", "end"):
+                        value = _seconds(elem.attrib.get(key))
+                        if value is not None:
+                            lo, hi = min(lo, value), max(hi, value)
+                elif tag in ("person", "personFlow", "container", "containerFlow"):
+                    counts["person"] += 1
+                if tag != "route":
+                    elem.clear()
+    except ET.ParseError as exc:
+        raise ConfigError(f"{path}: not a SUMO route file ({exc})") from exc
+    except (OSError, EOFError) as exc:
+        raise ConfigError(f"{path}: cannot read ({exc})") from exc
+    return RouteFileScan(counts["vehicle"], counts["unrouted"], counts["flow"],
+                         counts["person"], lo, hi)  # fmt: skip
+
+
+def _seconds(text: str | None) -> float | None:
+    """A SUMO time attribute in seconds ("3600", "3600.5" or "1:00:00"), else None."""
+    if not text:
+        return None
+    try:
+        parts = [float(p) for p in text.split(":")]
+    except ValueError:
+        return None  # "triggered", "now", ...
+    value = 0.0
+    for part in parts:
+        value = value * 60 + part
+    return value if math.isfinite(value) else None
+
+
+def check_route_files(route_files: Sequence[str | Path]) -> None:
+    """A ConfigError naming the first of `route_files` that is not a file."""
+    for name in route_files:
+        if not Path(name).is_file():
+            raise ConfigError(f"traffic.route_files: {name}: no such file")
+
+
+def user_background(
+    route_files: Sequence[str | Path], net_path: Path, *, window_s: tuple[float, float],
+    progress: bool = False,
+) -> list[Path]:  # fmt: skip
+    """A user's own SUMO demand as the background: the files to load, those holding
+    trips routed once by duarouter and cached. A file that is missing, holds persons,
+    or has no departure in `window_s` (what the run simulates) is an error."""
+    out: list[Path] = []
+    spans = []
+    for name in route_files:
+        path = Path(name)
+        where = f"traffic.route_files: {path}"
+        check_route_files([path])
+        scan = scan_route_file(path)
+        if scan.persons:
+            raise ConfigError(
+                f"{where}: holds {scan.persons} persons or containers; the background "
+                "takes vehicles only (persons could book the fleet)"
+            )
+        if scan.vehicles + scan.unrouted + scan.flows == 0:
+            raise ConfigError(f"{where}: holds no vehicle, trip or flow")
+        spans.append((scan.depart_min_s, scan.depart_max_s))
+        out.append(_routed_file(path, net_path, progress=progress) if scan.unrouted else path)
+    lo, hi = min(s[0] for s in spans), max(s[1] for s in spans)
+    if not (lo < window_s[1] and hi >= window_s[0]):
+        raise ConfigError(
+            f"traffic.route_files: departures span [{lo:g}, {hi:g}] s and miss the simulated "
+            f"window [{window_s[0]:g}, {window_s[1]:g}) s (set sim.begin_s and "
+            "demand.begin_s to the scenario's hours)"
+        )
+    return out
+
+
+def _routed_file(path: Path, net_path: Path, *, progress: bool) -> Path:
+    """`path` with its trips and flows routed by duarouter, from the cache if it is there."""
+    key = hashlib.sha256()
+    for part in (file_digest(net_path), file_digest(path), " ".join(ROUTER_OPTIONS),
+                 __version__, sumo_version()):  # fmt: skip
+        key.update(part.encode())
+    cached = cache_dir() / "routes" / f"user-{key.hexdigest()[:20]}.rou.xml.gz"
+    if cached.exists():
+        return cached
+    error = _duarouter(net_path, path, cached, desc=f"routing {path.name} (once)",
+                       progress=progress)  # fmt: skip
+    if error is not None:
+        raise ConfigError(f"traffic.route_files: {path}: duarouter failed: {error}")
+    return cached
