@@ -248,7 +248,8 @@ def _sweep(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / "sweeps" / Path(args.config).stem
     print(f"{len(sweep.runs)} runs ({', '.join(sweep.varied) or 'nothing'} varied) into {out}",
           file=sys.stderr)  # fmt: skip
-    rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers)
+    rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
+                     reuse=args.reuse)  # fmt: skip
     failed = [r for r in rows if r["status"] != "complete"]
     for r in failed[:5]:
         print(f"  {r['run_id']}: {r['status']}: {r.get('error') or '-'}", file=sys.stderr)
@@ -344,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, metavar="N",
                    help="local worker processes (default: one per core)")  # fmt: skip
     p.add_argument("--out", metavar="DIR", help="output folder (default results/sweeps/<name>)")
+    p.add_argument("--reuse", action="append", default=[], metavar="SWEEP_DIR",
+                   help="take runs another sweep's folder holds complete; repeatable")  # fmt: skip
     p.set_defaults(func=_sweep)
     return parser
 

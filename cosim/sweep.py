@@ -223,6 +223,27 @@ def run_task(
     return {"status": status, "exit_status": proc.returncode, "error": error, **_scalars(summary)}
 
 
+def _reused(run_id: str, others: Sequence[tuple[Path, Mapping[str, dict[str, Any]]]]
+            ) -> dict[str, Any] | None:  # fmt: skip
+    """The row of `run_id` where another sweep completed it, else None."""
+    for folder, recorded in others:
+        summary = _summary(folder / "runs" / run_id)
+        if summary.get("status") == "complete":
+            row = {"status": "complete", "exit_status": 0, "error": "", **_scalars(summary)}
+        elif run_id in recorded:
+            row = dict(recorded[run_id])
+        else:
+            continue
+        return {**row, "reused_from": str(folder)}
+    return None
+
+
+def run_dir_of(sweep_dir: str | Path, row: Mapping[str, Any]) -> Path:
+    """Where the run of a `sweep.csv` row keeps its outputs (its own sweep's, or the one
+    it was reused from); the folder may be gone where only the table was kept."""
+    return Path(row.get("reused_from") or sweep_dir) / "runs" / str(row["run_id"])
+
+
 def _recorded_rows(path: Path, sweep: Sweep) -> dict[str, dict[str, Any]]:
     """The complete rows of an earlier `sweep.csv` in the same place, by run id,
     without the columns the sweep writes from the configuration."""
@@ -274,11 +295,18 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
 def run_sweep(
     sweep: Sweep, out_dir: str | Path, *, scheduler: str | None = None,
-    workers: int | None = None, progress: bool = True,
+    workers: int | None = None, progress: bool = True, reuse: Sequence[str | Path] = (),
 ) -> list[dict[str, Any]]:  # fmt: skip
-    """Run what is not complete yet; the rows of `sweep.csv`, in the sweep's order."""
+    """Run what is not complete yet; the rows of `sweep.csv`, in the sweep's order. A run
+    complete in one of the sweep folders `reuse` is taken from there (its row names the
+    folder in `reused_from`) rather than run again."""
     from tqdm import tqdm
 
+    others = []
+    for folder in map(Path, reuse):
+        if not (folder / SWEEP_CSV).is_file():
+            raise ConfigError(f"--reuse {folder}: not a sweep's folder (no {SWEEP_CSV})")
+        others.append((folder, _recorded_rows(folder / SWEEP_CSV, sweep)))
     out = ensure_output_dir(out_dir)
     # What the report needs to draw it; the sweep file's copy is for the record.
     write_text_atomic(out / "sweep.toml", sweep.path.read_text(encoding="utf-8"))
@@ -298,6 +326,8 @@ def run_sweep(
             # A complete row whose run directory is gone (a study carried from one
             # machine to another keeps only its table): its figures stand.
             rows[run.run_id] = recorded[run.run_id]
+        elif (found := _reused(run.run_id, others)) is not None:
+            rows[run.run_id] = found
         else:
             rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
             todo.append(run)

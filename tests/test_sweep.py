@@ -234,6 +234,21 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     assert [r["status"] for r in after] == ["complete", "complete", "failed"]
     assert after[0]["ontime_rate"] == rows[0]["ontime_rate"]
     assert after[0]["traffic.background_scale"] == rows[0]["traffic.background_scale"]
+    # Another sweep asking for the same runs takes them from this one (one from its
+    # table, one from its run folder) and runs nothing.
+    good = _write(tmp_path / "good.toml", path.read_text().split('name = "bad"')[0]
+                  .rsplit("[[group]]", 1)[0])  # fmt: skip
+    other = tmp_path / "other"
+    reused = run_cli("sweep", "-c", good, "--out", other, "--reuse", out, "--workers", "1",
+                     timeout=900)  # fmt: skip
+    assert reused.returncode == 0, reused.stderr
+    assert "2 of 2 runs complete" in reused.stdout and not (other / "runs").exists()
+    with open(other / "sweep.csv", newline="") as stream:
+        taken = list(csv.DictReader(stream))
+    assert [r["ontime_rate"] for r in taken] == [r["ontime_rate"] for r in after[:2]]
+    assert {r["reused_from"] for r in taken} == {str(out)}
+    missing = run_cli("sweep", "-c", good, "--out", other, "--reuse", tmp_path / "nowhere")
+    assert missing.returncode == 2 and "not a sweep's folder" in missing.stderr
 
 
 def test_an_oracle_run_takes_its_profile_from_the_sweeps_dynamic_run(

@@ -20,7 +20,8 @@ seeds), the difference, and a word on why (`NOTES`, written from the results).
 
 Usage: python tools/reproduce_paper.py [--seeds 0 1 2 3 4] [--w-r 0 0.2 1 5 20]
        [--fleet 900] [--small-fleet 300] [--workers N] [--sweep-dir DIR]
-       [--out results/reference] [--skip-partition] [--set KEY=VALUE ...]
+       [--out results/reference] [--skip-partition] [--reuse SWEEP_DIR]
+       [--set KEY=VALUE ...]
        (--set: any key but fleet.size, which --fleet and --small-fleet set)
 """
 
@@ -39,7 +40,7 @@ import numpy as np
 from cosim._io import ensure_output_dir, write_text_atomic
 from cosim.config import load_config
 from cosim.report import Estimate, estimate, number
-from cosim.sweep import load_sweep, run_sweep
+from cosim.sweep import load_sweep, run_dir_of, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = {
@@ -109,11 +110,15 @@ def _est(rows: list[dict[str, Any]], key: str) -> Estimate:
 
 
 def _ontime_waits(sweep_dir: Path, rows: list[dict[str, Any]]) -> list[float]:
-    """The waits of the customers served within both limits, over the runs."""
+    """The waits of the customers served within both limits, over the runs whose
+    folders are here."""
     waits = []
     for r in rows:
-        config = load_config(sweep_dir / "runs" / r["run_id"] / "config.toml")
-        with open(sweep_dir / "runs" / r["run_id"] / "requests.csv", newline="") as stream:
+        run = run_dir_of(sweep_dir, r)
+        if not (run / "requests.csv").is_file():
+            continue
+        config = load_config(run / "config.toml")
+        with open(run / "requests.csv", newline="") as stream:
             for q in csv.DictReader(stream):
                 if (q["status"] == "served" and float(q["wait_s"]) <= config.dispatch.max_wait_s
                         and float(q["delay_s"]) <= config.dispatch.max_delay_s):  # fmt: skip
@@ -138,13 +143,20 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "reference")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--skip-partition", action="store_true")
+    parser.add_argument("--reuse", action="append", type=Path, metavar="SWEEP_DIR",
+                        help="take runs complete in another sweep from there (default: the "
+                        "congestion study's, where it is)")  # fmt: skip
     args = parser.parse_args()
     out = ensure_output_dir(args.out)
     figures = ensure_output_dir(out / "paper")
     part = None if args.skip_partition else _partition_rows(args.seeds, args.set)
     path = _sweep_file(ensure_output_dir(args.sweep_dir) / "paper_sweep.toml", args.seeds,
                        args.w_r, (args.fleet, args.small_fleet), args.set)  # fmt: skip
-    rows = run_sweep(load_sweep(path), args.sweep_dir, workers=args.workers)
+    reuse = args.reuse
+    if reuse is None:  # its runs at the default level are the Fig. 7 runs
+        congestion = ROOT / "results" / "reference" / "congestion"
+        reuse = [congestion] if (congestion / "sweep.csv").is_file() else []
+    rows = run_sweep(load_sweep(path), args.sweep_dir, workers=args.workers, reuse=reuse)
     lines = ["# The paper, side by side", "",
              f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over them. "
              f"Made by `python tools/reproduce_paper.py` (sweep in {args.sweep_dir}).", "",
