@@ -194,8 +194,7 @@ def user_background(
     """A user's own SUMO demand as the background: the files to load, those holding
     trips routed once by duarouter and cached. A file that is missing, holds persons,
     or has no departure in `window_s` (what the run simulates) is an error."""
-    out: list[Path] = []
-    spans = []
+    scans = []
     for name in route_files:
         path = Path(name)
         where = f"traffic.route_files: {path}"
@@ -208,16 +207,18 @@ def user_background(
             )
         if scan.vehicles + scan.unrouted + scan.flows == 0:
             raise ConfigError(f"{where}: holds no vehicle, trip or flow")
-        spans.append((scan.depart_min_s, scan.depart_max_s))
-        out.append(_routed_file(path, net_path, progress=progress) if scan.unrouted else path)
-    lo, hi = min(s[0] for s in spans), max(s[1] for s in spans)
-    if not (lo < window_s[1] and hi >= window_s[0]):
+        scans.append((path, scan))
+    # Before routing, which can take long: departures given as times must reach the window.
+    lo = min(scan.depart_min_s for _, scan in scans)
+    hi = max(scan.depart_max_s for _, scan in scans)
+    if math.isfinite(lo) and not (lo < window_s[1] and hi >= window_s[0]):
         raise ConfigError(
             f"traffic.route_files: departures span [{lo:g}, {hi:g}] s and miss the simulated "
             f"window [{window_s[0]:g}, {window_s[1]:g}) s (set sim.begin_s and "
             "demand.begin_s to the scenario's hours)"
         )
-    return out
+    return [_routed_file(path, net_path, progress=progress) if scan.unrouted else path
+            for path, scan in scans]  # fmt: skip
 
 
 def _routed_file(path: Path, net_path: Path, *, progress: bool) -> Path:
