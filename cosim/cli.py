@@ -221,7 +221,8 @@ def _report_runs(runs: list[str], out_dir: str | None) -> int:
 def _report_sweep(sweep_dir: Path, out_dir: str | None) -> int:
     """Every summary metric against the sweep's varied key (figures/), the main ones in
     sweep.png, and the on-time table."""
-    from cosim.report import write_sweep_figures
+    from cosim._io import write_csv_atomic
+    from cosim.report import paired_contrasts, write_sweep_figures
     from cosim.sweep import SWEEP_CSV, read_sweep_csv, varied_keys
 
     try:
@@ -236,7 +237,19 @@ def _report_sweep(sweep_dir: Path, out_dir: str | None) -> int:
     for line in lines:
         points = ", ".join(f"{x}: {e}" for x, e in zip(line.x, line.y, strict=True))
         print(f"  {line.label}  [{x_key}]  {points}")
-    print(f"wrote {out}/sweep.png, figures/")
+    contrasts = paired_contrasts(rows, varied_keys(sweep_dir), "ontime_rate")
+    if contrasts:
+        print("on-time rate, alternative minus baseline, paired by seed (mean ± 95% interval):")
+    for c in contrasts:
+        print(f"  {c.alternative} - {c.baseline}  {c.setting}: {c.difference} "
+              f"(n={c.difference.n})")  # fmt: skip
+    write_csv_atomic(out / "contrasts.csv",
+                     ["key", "baseline", "alternative", "setting", "metric", "mean",
+                      "half_width", "n"],
+                     [[c.key, c.baseline, c.alternative, c.setting, "ontime_rate",
+                       c.difference.mean, c.difference.half_width, c.difference.n]
+                      for c in contrasts])  # fmt: skip
+    print(f"wrote {out}/sweep.png, figures/, contrasts.csv")
     return 0
 
 

@@ -131,6 +131,59 @@ def sweep_series(
     return x_key, out
 
 
+# The comparisons a study asks for: (key, baseline, alternative).
+CONTRASTS = [
+    ("dispatch.travel_times", "static", "dynamic"),
+    ("dispatch.travel_times", "dynamic", "predictive"),
+    ("dispatch.policy", "reactive", "dpgmm"),
+]
+
+
+@dataclass(frozen=True)
+class Contrast:
+    key: str
+    baseline: str
+    alternative: str
+    setting: str  # the other varied keys' values, e.g. "background_scale=0.16 reactive"
+    difference: Estimate  # alternative minus baseline, paired by seeds
+
+
+def paired_contrasts(
+    rows: Sequence[Mapping[str, Any]], varied: Sequence[str], metric: str
+) -> list[Contrast]:
+    """For each of CONTRASTS the sweep varies, `metric` of the alternative minus the
+    baseline at every setting of the other varied keys, paired by seeds (a seed set
+    counts where both ran to completion)."""
+    keys = [k for k in varied if k not in SEED_KEYS]
+    seeds = [k for k in varied if k in SEED_KEYS]
+    out = []
+    for key, a, b in CONTRASTS:
+        if key not in keys:
+            continue
+        others = [k for k in keys if k != key]
+        cells: dict[tuple[str, ...], dict[tuple[str, ...], dict[str, float]]] = {}
+        for r in rows:
+            if r.get("status") != "complete" or str(r.get(key)) not in (a, b):
+                continue
+            setting = tuple(str(r.get(k, "")) for k in others)
+            seed = tuple(str(r.get(k, "")) for k in seeds)
+            cells.setdefault(setting, {}).setdefault(seed, {})[str(r.get(key))] = number(
+                r.get(metric))
+        for setting in sorted(cells, key=lambda t: [(_sort_number(v), v) for v in t]):
+            diffs = [v[b] - v[a] for v in cells[setting].values() if a in v and b in v]
+            if not diffs:
+                continue
+            label = " ".join(v if k in POLICY_KEYS else f"{k.split('.')[-1]}={v}"
+                             for k, v in zip(others, setting, strict=True))  # fmt: skip
+            out.append(Contrast(key, a, b, label, estimate(diffs)))
+    return out
+
+
+def _sort_number(text: str) -> float:
+    value = number(text)
+    return value if not math.isnan(value) else math.inf
+
+
 SWEEP_PANELS = [
     ("ontime_rate", "on-time rate"),
     ("service_rate", "service rate"),

@@ -327,3 +327,31 @@ def test_an_interrupted_sweep_stops_its_runs_and_resumes(small_town: Path, tmp_p
     assert again.returncode == 0, again.stderr
     with open(out / "sweep.csv", newline="") as stream:
         assert {r["status"] for r in csv.DictReader(stream)} == {"complete"}
+
+
+def test_paired_contrasts_pair_by_seed_at_each_setting() -> None:
+    """dynamic - static at each level, over the seeds where both completed; a seed
+    missing either side is left out, and the interval is scipy's over the differences."""
+    from cosim.report import paired_contrasts
+
+    rows = []
+    on_time = {("0.1", "static"): [0.80, 0.84, 0.70], ("0.1", "dynamic"): [0.90, 0.91, 0.99],
+               ("0.2", "static"): [0.5, 0.6, 0.7], ("0.2", "dynamic"): [0.6, 0.6, 0.7]}  # fmt: skip
+    for (level, mode), values in on_time.items():
+        for seed, value in enumerate(values):
+            status = "failed" if (level, mode, seed) == ("0.2", "dynamic", 2) else "complete"
+            rows.append({"status": status, "traffic.background_scale": level,
+                         "dispatch.policy": "reactive", "dispatch.travel_times": mode,
+                         "sim.seed": str(seed), "ontime_rate": str(value)})  # fmt: skip
+    varied = ["traffic.background_scale", "dispatch.travel_times", "sim.seed"]
+    found = paired_contrasts(rows, varied, "ontime_rate")
+    assert [(c.alternative, c.baseline, c.setting) for c in found] == [
+        ("dynamic", "static", "background_scale=0.1"),
+        ("dynamic", "static", "background_scale=0.2"),
+    ]
+    first, second = (c.difference for c in found)
+    diffs = np.array([0.10, 0.07, 0.29])
+    assert first.mean == pytest.approx(diffs.mean()) and first.n == 3
+    low, _ = stats.t.interval(0.95, 2, loc=diffs.mean(), scale=stats.sem(diffs))
+    assert first.half_width == pytest.approx(diffs.mean() - low)
+    assert second.n == 2 and second.mean == pytest.approx(0.05)  # seed 2 failed on one side
