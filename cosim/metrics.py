@@ -97,6 +97,25 @@ def distances_m(log: Mapping[str, Sequence[Reading]]) -> tuple[float, float, int
     return total, empty, used
 
 
+def driven_log(
+    log: Mapping[str, Sequence[Reading]], traversals: Mapping[str, Sequence[tuple[str, float,
+    float]]], length_m: Mapping[str, float],
+) -> dict[str, list[Reading]]:  # fmt: skip
+    """The odometer log with each reading replaced by the length of the links the taxi
+    had left by then. SUMO 1.28's meso odometer (`vehicle.getDistance`) counts about
+    twice the distance driven (docs/sumo-notes.md); the links a taxi left are what it
+    drove, at the resolution of a link."""
+    out = {}
+    for taxi, readings in log.items():
+        left = sorted((t_out, length_m.get(link, 0.0)) for link, _, t_out in
+                      traversals.get(taxi, ()) if math.isfinite(t_out))  # fmt: skip
+        times = np.array([t for t, _ in left])
+        cumulative = np.concatenate([[0.0], np.cumsum([m for _, m in left])])
+        out[taxi] = [Reading(r.t_s, float(cumulative[np.searchsorted(times, r.t_s, "right")]),
+                             r.passengers) for r in readings]  # fmt: skip
+    return out
+
+
 def summarize(
     outcomes: Sequence[Outcome], log: Mapping[str, Sequence[Reading]], *, max_wait_s: float,
     max_delay_s: float, dispatch_times_s: Sequence[float], customers_per_vehicle: Sequence[float],

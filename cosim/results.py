@@ -16,7 +16,7 @@ import numpy as np
 
 from cosim._io import atomic_path, ensure_output_dir, write_csv_atomic, write_json_atomic
 from cosim.events import EpochDone, read_events
-from cosim.metrics import REQUEST_COLUMNS, Outcome, RunEvents, summarize_run
+from cosim.metrics import REQUEST_COLUMNS, Outcome, RunEvents, driven_log, summarize_run
 from cosim.traffic.outputs import personinfo_rides
 from cosim.traffic.traversals import TRAVERSALS_FILE, fleet_traversals, read_traversals
 
@@ -52,6 +52,9 @@ def write_results(
     rides = personinfo_rides(out_dir / "sumo" / "personinfo.xml")
     traversals = fleet_traversals(out_dir / TRAVERSALS_FILE)
     graph = _network_of(run)
+    if traversals is not None and graph is not None:
+        run.log = driven_log(run.log, traversals, dict(zip(graph.link_ids, graph.length_m,
+                                                           strict=True)))  # fmt: skip
     direct_s = realized_direct_s(out_dir, run, graph) if graph is not None else None
     results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
                                      max_delay_s=max_delay_s, wall_time_s=wall_time_s,

@@ -296,3 +296,30 @@ def test_run_rejects_an_unknown_policy_in_one_line(tmp_path: Path) -> None:
     result = run_cli("run", "--set", "dispatch.policy=nearest", "--out", tmp_path)
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1 and "dispatch.policy" in result.stderr
+
+
+def test_fleet_km_are_the_links_the_taxis_drove(reactive_run: Path) -> None:
+    """vkt_km is the length (by sumolib) of the links each taxi left, not SUMO's meso
+    odometer, which counts about twice that (docs/sumo-notes.md)."""
+    import gzip
+
+    import sumolib
+
+    config = load_config(reactive_run / "config.toml")
+    net = sumolib.net.readNet(str(config.resolve(config.network.path) / "network.net.xml.gz"))
+    driven_m = 0.0
+    with gzip.open(reactive_run / "traversals.csv.gz", "rt", newline="") as stream:
+        for row in csv.DictReader(stream):
+            if row["vehicle"] and np.isfinite(float(row["t_out"] or "nan")):
+                driven_m += net.getEdge(row["link"]).getLength()
+    summary = json.loads((reactive_run / "summary.json").read_text())
+    assert driven_m > 1000
+    assert summary["vkt_km"] == pytest.approx(driven_m / 1000, abs=0.011)
+    assert 0 <= summary["empty_km"] <= summary["vkt_km"]
+    odometer_m = 0.0
+    with open(reactive_run / "events.jsonl") as stream:
+        for line in stream:
+            event = json.loads(line)
+            if event.get("event") == "odometers":
+                odometer_m += sum(odo for odo, _ in event["taxis"].values())
+    assert odometer_m > 1.5 * driven_m  # SUMO 1.28's meso odometer, seen here

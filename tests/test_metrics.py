@@ -63,3 +63,20 @@ def test_sumo_rides_reads_finished_rides_only(tmp_path: Path) -> None:
     )
     assert sumo_rides(path) == {"p1": (70.0, 130.0, "taxi3")}
     assert sumo_rides(tmp_path / "missing.xml") == {}
+
+
+def test_driven_log_counts_the_links_left_by_each_reading() -> None:
+    from cosim.metrics import Reading, distances_m, driven_log
+
+    log = {"t": [Reading(0, 0, 0), Reading(50, 999, 1), Reading(120, 5000, 0),
+                 Reading(300, 9999, 0)],
+           "idle": [Reading(0, 0, 0), Reading(300, 50, 0)]}  # fmt: skip
+    traversals = {"t": [("a", 0, 20), ("b", 20, 50), ("c", 50, 100), ("d", 100, float("nan"))]}
+    length_m = {"a": 100.0, "b": 200.0, "c": 300.0, "d": 400.0}
+    driven = driven_log(log, traversals, length_m)
+    # left by 50 s: a and b (b at 50 s exactly); by 120 s: c too; d never left.
+    assert [r.odometer_m for r in driven["t"]] == [0.0, 300.0, 600.0, 600.0]
+    assert [r.passengers for r in driven["t"]] == [0, 1, 0, 0]
+    assert [r.odometer_m for r in driven["idle"]] == [0.0, 0.0]
+    total, empty, used = distances_m(driven)
+    assert (total, empty, used) == (600.0, 300.0, 1)
