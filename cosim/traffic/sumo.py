@@ -195,6 +195,11 @@ class SumoKernel:
         self.recorder: TraversalRecorder | None = None  # given every vehicle's link each step
         self.reservation_of: dict[str, str] = {}  # person -> reservation id, once seen
 
+    @property
+    def command(self) -> list[str]:
+        """The SUMO command line this kernel starts (for a peer run on the same options)."""
+        return list(self._cmd)
+
     def start(self) -> SumoKernel:
         if SumoKernel._active is not None:
             raise RuntimeError("a SUMO kernel is already running in this process")
