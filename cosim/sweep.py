@@ -350,7 +350,8 @@ def run_sweep(
         futures: dict[Any, SweepRun] = {}
         by_id: dict[str, Any] = {}
         # Every setting's first seed before any setting's second, so a sweep stopped
-        # early still covers its whole grid; a reference run before the runs it serves.
+        # early still covers its whole grid (Dask's priorities keep this only roughly);
+        # a reference run before the runs it serves.
         pending = {run.run_id for run in todo}
         for run in sorted(todo, key=lambda r: (r.replicate, r.run_id in needs)):
             ref = needs.get(run.run_id, "")
