@@ -247,10 +247,15 @@ def _report_sweep(sweep_dir: Path, out_dir: str | None) -> int:
                      ["key", "baseline", "alternative", "setting", "metric", "mean",
                       "half_width", "n"],
                      [[c.key, c.baseline, c.alternative, c.setting, "ontime_rate",
-                       c.difference.mean, c.difference.half_width, c.difference.n]
-                      for c in contrasts])  # fmt: skip
+                       _figure(c.difference.mean), _figure(c.difference.half_width),
+                       c.difference.n] for c in contrasts])  # fmt: skip
     print(f"wrote {out}/sweep.png, figures/, contrasts.csv")
     return 0
+
+
+def _figure(value: float) -> float | str:
+    """A table cell: blank where there is no number (one seed has no interval)."""
+    return "" if value != value else round(value, 5)
 
 
 def _sweep(args: argparse.Namespace) -> int:
