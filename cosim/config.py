@@ -314,11 +314,10 @@ def _build(raw: dict[str, dict[str, tuple[Any, str]]], *, origin: str) -> Config
 
 
 def _coerce(value: Any, kind: type, where: str) -> Any:
-    if kind is tuple:  # a list of file names; on the command line, comma-separated
-        items = value.split(",") if isinstance(value, str) else value
-        if not isinstance(items, list) or not all(isinstance(v, str) for v in items):
+    if kind is tuple:  # a list of file names (`_absolute` split a --set one at its commas)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ConfigError(f"{where} must be a list of file names, not {value!r}")
-        return tuple(v.strip() for v in items if v.strip())
+        return tuple(v.strip() for v in value if v.strip())
     if kind is bool:
         if isinstance(value, bool):
             return value
