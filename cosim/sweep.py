@@ -349,24 +349,34 @@ def run_sweep(
 
         futures: dict[Any, SweepRun] = {}
         by_id: dict[str, Any] = {}
-        # Every setting's first seed before any setting's second, so a sweep stopped
-        # early still covers its whole grid (Dask's priorities keep this only roughly);
-        # a reference run before the runs it serves.
+        # Every setting's first seed before any setting's second, so that a sweep
+        # stopped early covers its whole grid, and a reference run before the runs it
+        # serves. Dask runs what it holds in its own order, so it is handed only a
+        # few runs more than it has workers, a new one as each ends.
         pending = {run.run_id for run in todo}
-        for run in sorted(todo, key=lambda r: (r.replicate, r.run_id in needs)):
-            ref = needs.get(run.run_id, "")
-            after = by_id.get(ref) if ref in pending else None
-            future = client.submit(
-                run_task, dumps(run.config), str(out / "runs" / run.run_id),
-                str(out / "logs" / f"{run.run_id}.log"),
-                str(out / "runs" / ref) if after is not None else None, after,
-                key=f"cosim-run-{run.run_id}", pure=False, retries=0,
-                priority=-run.replicate,
-            )  # fmt: skip
-            futures[future] = run
-            by_id[run.run_id] = future
+        queue = iter(sorted(todo, key=lambda r: (r.replicate, r.run_id in needs)))
+        done = as_completed()
+        ended = 0
+
+        def feed() -> None:
+            slots = max(2, sum(client.nthreads().values()) + 1) - (len(futures) - ended)
+            for run in itertools.islice(queue, max(0, slots)):
+                ref = needs.get(run.run_id, "")
+                after = by_id.get(ref) if ref in pending else None
+                future = client.submit(
+                    run_task, dumps(run.config), str(out / "runs" / run.run_id),
+                    str(out / "logs" / f"{run.run_id}.log"),
+                    str(out / "runs" / ref) if after is not None else None, after,
+                    key=f"cosim-run-{run.run_id}", pure=False, retries=0,
+                    priority=-run.replicate,
+                )  # fmt: skip
+                futures[future] = run
+                by_id[run.run_id] = future
+                done.add(future)
+
+        feed()
         try:
-            for future in as_completed(futures):
+            for future in done:
                 run = futures[future]
                 try:
                     rows[run.run_id] = future.result()
@@ -379,6 +389,8 @@ def run_sweep(
                 bar.update(1)
                 failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
                 bar.set_postfix(failed=failed)
+                ended += 1
+                feed()
         except KeyboardInterrupt:
             # The runs under way stop as `cosim run` does on Ctrl-C (their outputs say
             # interrupted); the sweep's table says so, and a re-run goes on from there.

@@ -7,7 +7,11 @@ import csv
 import json
 import math
 import shutil
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -355,3 +359,70 @@ def test_paired_contrasts_pair_by_seed_at_each_setting() -> None:
     low, _ = stats.t.interval(0.95, 2, loc=diffs.mean(), scale=stats.sem(diffs))
     assert first.half_width == pytest.approx(diffs.mean() - low)
     assert second.n == 2 and second.mean == pytest.approx(0.05)  # seed 2 failed on one side
+
+
+# What the fake runs of the test below saw: Dask pickles a task's function by
+# reference, so it and its state live here.
+_FEED_LOCK = threading.Lock()
+_FEED: dict[str, Any] = {"submitted": 0, "ended": 0, "started": []}
+
+
+def _fake_run(config_toml: str, run_dir: str, *args: object) -> dict[str, object]:
+    with _FEED_LOCK:
+        _FEED["started"].append((Path(run_dir).name, _FEED["submitted"] - _FEED["ended"]))
+        _FEED["ended"] += 1
+    return {"status": "complete", "exit_status": 0, "error": ""}
+
+
+class _CountingClient:
+    """A Dask client that counts what it is handed."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+
+    def submit(self, *args: Any, **kwargs: Any) -> Any:
+        with _FEED_LOCK:
+            _FEED["submitted"] += 1
+        return self.client.submit(*args, **kwargs)
+
+    def nthreads(self) -> dict[str, int]:
+        return dict(self.client.nthreads())
+
+
+def test_dask_is_fed_in_order_a_few_runs_at_a_time(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With one worker, Dask never holds more than two runs, and they start in the
+    sweep's order: every setting's first seed before any second seed."""
+    from dask.distributed import Client, LocalCluster
+
+    import cosim.sweep as sweep_module
+
+    sweep = load_sweep(_write(tmp_path / "s.toml", """
+seeds = [0, 1, 2]
+product = { "dispatch.w_r" = [0.0, 1.0, 5.0] }
+"""))
+    _FEED.update(submitted=0, ended=0, started=[])
+
+    @contextmanager
+    def one_worker(scheduler: object, workers: object) -> Iterator[_CountingClient]:
+        with (
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                         dashboard_address=None) as cluster,
+            Client(cluster) as client,
+        ):  # fmt: skip
+            yield _CountingClient(client)
+
+    monkeypatch.setattr(sweep_module, "run_task", _fake_run)
+    monkeypatch.setattr(sweep_module, "_client", one_worker)
+    rows = sweep_module.run_sweep(sweep, tmp_path / "out", progress=False)
+    assert [r["status"] for r in rows] == ["complete"] * 9
+    started = _FEED["started"]
+    assert max(n for _, n in started) <= 2
+    order = [r.run_id for r in sorted(sweep.runs, key=lambda r: r.replicate)]
+    replicate = {r.run_id: r.replicate for r in sweep.runs}
+    ran = [run_id for run_id, _ in started]
+    assert sorted(ran) == sorted(order)
+    # At most one run ahead of its turn: the one Dask holds besides the running one.
+    for k, run_id in enumerate(ran):
+        assert order.index(run_id) <= k + 1, (k, [replicate[r] for r in ran])
