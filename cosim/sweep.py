@@ -419,6 +419,9 @@ def _stop_runs(out: Path, *, grace_s: float = 90.0) -> set[str]:
     for path in (out / "logs").glob("*.pid"):
         try:
             pid = int(path.read_text())
+            if not _runs_it(pid, path.stem):  # left by a sweep that was killed
+                path.unlink(missing_ok=True)
+                continue
             if not _foreground():
                 os.kill(pid, signal.SIGINT)
             pids.append(pid)
@@ -437,6 +440,18 @@ def _foreground() -> bool:
     try:
         return os.tcgetpgrp(sys.stdin.fileno()) == os.getpgrp()
     except OSError:  # no terminal
+        return False
+
+
+def _runs_it(pid: int, run_id: str) -> bool:
+    """Whether process `pid` is the `cosim run` of `run_id`: a pid file outlives a sweep
+    that was killed, and its number may since have gone to another process."""
+    cmdline = Path(f"/proc/{pid}/cmdline")
+    if not Path("/proc/self/cmdline").exists():  # no /proc here: trust the file
+        return _alive(pid)
+    try:
+        return run_id in cmdline.read_bytes().decode("utf-8", "replace")
+    except OSError:
         return False
 
 

@@ -426,3 +426,27 @@ product = { "dispatch.w_r" = [0.0, 1.0, 5.0] }
     # At most one run ahead of its turn: the one Dask holds besides the running one.
     for k, run_id in enumerate(ran):
         assert order.index(run_id) <= k + 1, (k, [replicate[r] for r in ran])
+
+
+def test_stopping_a_sweep_signals_only_its_own_runs(tmp_path: Path) -> None:
+    """A pid file left by a killed sweep names a process that is not its run: that one
+    is left alone and the file goes; a live run named by its file gets the SIGINT."""
+    import subprocess
+    import sys
+
+    from cosim.sweep import _stop_runs
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    sleeper = "import time; time.sleep(60)"
+    other = subprocess.Popen([sys.executable, "-c", sleeper])
+    ours = subprocess.Popen([sys.executable, "-c", sleeper, "--out", "runs/0123abcd"])
+    try:
+        (logs / "feedbeef.pid").write_text(str(other.pid))
+        (logs / "0123abcd.pid").write_text(str(ours.pid))
+        assert _stop_runs(tmp_path, grace_s=20) == {"0123abcd"}
+        assert ours.wait(timeout=20) != 0  # interrupted
+        assert other.poll() is None and not (logs / "feedbeef.pid").exists()
+    finally:
+        other.kill()
+        ours.kill()
