@@ -221,8 +221,8 @@ def _report_runs(runs: list[str], out_dir: str | None) -> int:
 def _report_sweep(sweep_dir: Path, out_dir: str | None) -> int:
     """Every summary metric against the sweep's varied key (figures/), the main ones in
     sweep.png, and the on-time table."""
-    from cosim._io import write_csv_atomic
-    from cosim.report import paired_contrasts, write_sweep_figures
+    from cosim._io import write_csv_atomic, write_text_atomic
+    from cosim.report import SWEEP_PANELS, paired_contrasts, sweep_table, write_sweep_figures
     from cosim.sweep import SWEEP_CSV, read_sweep_csv, varied_keys
 
     try:
@@ -249,8 +249,15 @@ def _report_sweep(sweep_dir: Path, out_dir: str | None) -> int:
                      [[c.key, c.baseline, c.alternative, c.setting, "ontime_rate",
                        _figure(c.difference.mean), _figure(c.difference.half_width),
                        c.difference.n] for c in contrasts])  # fmt: skip
-    print(f"wrote {out}/sweep.png, figures/, contrasts.csv")
+    tables = [f"# {title}, mean ± 95% interval over seeds (n = seeds complete)\n\n"
+              + sweep_table(rows, varied_keys(sweep_dir), key, percent=key in PERCENT)
+              for key, title in SWEEP_PANELS]  # fmt: skip
+    write_text_atomic(out / "table.md", "\n".join(tables))
+    print(f"wrote {out}/sweep.png, figures/, contrasts.csv, table.md")
     return 0
+
+
+PERCENT = {"ontime_rate", "service_rate"}  # shares, shown in per cent in table.md
 
 
 def _figure(value: float) -> float | str:

@@ -131,6 +131,35 @@ def sweep_series(
     return x_key, out
 
 
+def sweep_table(
+    rows: Sequence[Mapping[str, Any]], varied: Sequence[str], metric: str, *,
+    percent: bool = False,
+) -> str:  # fmt: skip
+    """A Markdown table of `metric`: one row per line of the sweep's figure, one column
+    per value of its x key; each cell the mean, the half-width of its 95% interval and
+    the number of seeds (as in the figures)."""
+    x_key, lines = sweep_series(rows, varied, metric)
+    xs = sorted({x for line in lines for x in line.x}, key=lambda v: (isinstance(v, str), v))
+
+    def cell(e: Estimate | None) -> str:
+        if e is None or e.n == 0:
+            return ""
+        scale, unit = (100.0, "%") if percent else (1.0, "")
+        digits = 1 if percent or abs(e.mean) >= 10 else 3
+        text = f"{scale * e.mean:.{digits}f}{unit}"
+        if e.n > 1:
+            text += f" ± {scale * e.half_width:.{digits}f}"
+        return f"{text} (n={e.n})"
+
+    head = (x_key or "").split(".")[-1] or "run"
+    out = [f"| {head} | " + " | ".join(str(x) for x in xs) + " |",
+           "|---" * (len(xs) + 1) + "|"]  # fmt: skip
+    for line in sorted(lines, key=lambda line: line.label):
+        at = dict(zip(line.x, line.y, strict=True))
+        out.append(f"| {line.label} | " + " | ".join(cell(at.get(x)) for x in xs) + " |")
+    return "\n".join(out) + "\n"
+
+
 # The comparisons a study asks for: (key, baseline, alternative).
 CONTRASTS = [
     ("dispatch.travel_times", "static", "dynamic"),

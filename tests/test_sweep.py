@@ -19,7 +19,7 @@ from scipy import stats
 
 from cosim.config import dumps, load_config
 from cosim.errors import ConfigError
-from cosim.report import estimate, group_runs, sweep_series
+from cosim.report import estimate, group_runs, sweep_series, sweep_table
 from cosim.sweep import load_sweep
 from tests.conftest import run_cli
 
@@ -164,6 +164,24 @@ def test_sweep_series_pool_seeds_per_line() -> None:
     assert [e.n for e in by["dpgmm static"].y] == [1]
 
 
+def test_sweep_table_cells_are_the_seeds_mean_and_t_interval() -> None:
+    values = {(0, "dynamic"): [0.91, 0.85, 0.88], (1, "dynamic"): [0.7, 0.6],
+              (1, "static"): [0.5]}  # fmt: skip
+    rows = [{"status": "complete", "traffic.background_scale": str(level), "policy": "dpgmm",
+             "dispatch.travel_times": mode, "sim.seed": str(seed), "ontime_rate": str(v)}
+            for (level, mode), vs in values.items() for seed, v in enumerate(vs)]  # fmt: skip
+    varied = ["traffic.background_scale", "dispatch.travel_times", "sim.seed"]
+    table = sweep_table(rows, varied, "ontime_rate", percent=True).splitlines()
+    assert table[0] == "| background_scale | 0.0 | 1.0 |"
+    cells = {line.split(" | ")[0].strip("| "): line.strip("|").split(" | ")[1:]
+             for line in table[2:]}  # fmt: skip
+    assert list(cells) == ["dpgmm dynamic", "dpgmm static"]
+    x = np.array(values[(0, "dynamic")])
+    half = stats.t.ppf(0.975, 2) * x.std(ddof=1) / np.sqrt(3)
+    assert cells["dpgmm dynamic"][0].strip() == f"{100 * x.mean():.1f}% ± {100 * half:.1f} (n=3)"
+    assert cells["dpgmm static"] == ["", "50.0% (n=1) "]
+
+
 def _town_sweep(tmp_path: Path, town: Path) -> Path:
     empty = _write(tmp_path / "empty.csv", "t_request_s,origin,destination\n")
     return _write(tmp_path / "town.toml", f"""
@@ -222,6 +240,8 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     report = run_cli("report", out)
     assert report.returncode == 0, report.stderr
     assert "2 complete, 1 not" in report.stdout and (out / "sweep.png").exists()
+    table = (out / "table.md").read_text(encoding="utf-8")
+    assert "| reactive dynamic |" in table and "(n=1)" in table
     # The runs as run folders: one column per background level, named by it.
     runs = run_cli("report", *(out / "runs" / r["run_id"] for r in rows[:2]), "--out", tmp_path)
     assert runs.returncode == 0, runs.stderr
