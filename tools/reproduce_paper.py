@@ -12,13 +12,14 @@ This tool runs, at every seed of --seeds:
 - the partition of the default network (`partition.seed`);
 - a sweep (`cosim.sweep`, resumable, in --sweep-dir): `reactive` and `dpgmm`,
   each on `static` (the paper's assumption) and the default travel times; and
-  `dpgmm` at each `dispatch.w_r` of --w-r, at the default fleet and at
-  --small-fleet (where rides are shared);
+  `dpgmm` on `dynamic` travel times at each `dispatch.w_r` of --w-r, at the
+  default fleet and at --small-fleet (where rides are shared), with `reactive`
+  as w_r = 0 (where dpgmm plans exactly as reactive does);
 
 then writes each figure as the paper's, ours (mean and 95% t-interval over the
 seeds), the difference, and a word on why (`NOTES`, written from the results).
 
-Usage: python tools/reproduce_paper.py [--seeds 0 1 2 3 4] [--w-r 0 0.2 1 5 20]
+Usage: python tools/reproduce_paper.py [--seeds 0 1 2 3 4] [--w-r 0 1 5 20 100]
        [--fleet 900] [--small-fleet 300] [--workers N] [--sweep-dir DIR]
        [--out results/reference] [--skip-partition] [--reuse SWEEP_DIR]
        [--set KEY=VALUE ...]
@@ -40,7 +41,7 @@ import numpy as np
 from cosim._io import ensure_output_dir, write_text_atomic
 from cosim.config import load_config
 from cosim.report import Estimate, estimate, number
-from cosim.sweep import load_sweep, run_dir_of, run_sweep
+from cosim.sweep import SWEEP_CSV, load_sweep, read_sweep_csv, run_dir_of, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = {
@@ -51,29 +52,41 @@ PAPER = {
 NOTES: dict[str, str] = {}
 
 
-def _partition_rows(seeds: Sequence[int], sets: list[str]) -> dict[str, list[float]]:
+PARTITION_KEYS = ("mape", "k", "tt_dp", "tt_km", "std_dp", "std_km")
+
+
+def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
+                    ) -> dict[str, list[float]]:  # fmt: skip
+    """The partition's figures at each `partition.seed`; each seed's are kept in `cache`
+    (a JSON file) and not made again for the same --set."""
     from cosim.partition.pipeline import run_partition
 
-    out: dict[str, list[float]] = {k: [] for k in ("mape", "k", "tt_dp", "tt_km", "std_dp",
-                                                   "std_km")}  # fmt: skip
+    kept: dict[str, Any] = json.loads(cache.read_text()) if cache.is_file() else {}
+    if kept.get("sets") != sets:
+        kept = {"sets": sets, "seeds": {}}
     for seed in seeds:
+        if str(seed) in kept["seeds"]:
+            continue
         config = load_config(None, [*sets, f"partition.seed={seed}"])
         s = run_partition(config, progress=True).summary
         k = s["dpgmm"]["n_clusters"]
         rows = {(r["method"], r["space"]): r for r in s["comparison"] if r["k"] == k}
         dp, km = rows[("dpgmm", "mds")], rows.get(("kmeans", "cartesian"), {})
-        out["mape"].append(s["mds"]["mape"])
-        out["k"].append(k)
-        out["tt_dp"].append(number(dp.get("mean_tt_to_center_s")))
-        out["tt_km"].append(number(km.get("mean_tt_to_center_s")))
-        out["std_dp"].append(number(dp.get("std_cluster_tt_s")))
-        out["std_km"].append(number(km.get("std_cluster_tt_s")))
-    return out
+        kept["seeds"][str(seed)] = {
+            "mape": s["mds"]["mape"], "k": k,
+            "tt_dp": number(dp.get("mean_tt_to_center_s")),
+            "tt_km": number(km.get("mean_tt_to_center_s")),
+            "std_dp": number(dp.get("std_cluster_tt_s")),
+            "std_km": number(km.get("std_cluster_tt_s")),
+        }  # fmt: skip
+        write_text_atomic(cache, json.dumps(kept, indent=1))
+    return {k: [kept["seeds"][str(seed)][k] for seed in seeds] for k in PARTITION_KEYS}
 
 
 def _sweep_file(path: Path, seeds: Sequence[int], w_r: Sequence[float], fleets: Sequence[int],
                 sets: list[str]) -> Path:  # fmt: skip
     fixed = "\n".join(f'"{k}" = {_literal(v)}' for k, v in (s.split("=", 1) for s in sets))
+    positive = [float(w) for w in w_r if w != 0]
     text = f"""seeds = {list(seeds)}
 [set]
 {fixed}
@@ -82,12 +95,25 @@ def _sweep_file(path: Path, seeds: Sequence[int], w_r: Sequence[float], fleets: 
 name = "fig7"
 set = {{ "fleet.size" = {fleets[0]} }}
 product = {{ "dispatch.policy" = ["reactive", "dpgmm"], "dispatch.travel_times" = ["static", "predictive"] }}
-
+"""  # noqa: E501
+    # The w_r sweep plans on live link times: a predictive run would need a training run
+    # per w_r and fleet, and the regularizer's effect is not the forecast's.
+    if positive:
+        text += f"""
 [[group]]
 name = "w_r"
-set = {{ "dispatch.policy" = "dpgmm" }}
-product = {{ "dispatch.w_r" = {[float(w) for w in w_r]}, "fleet.size" = {list(fleets)} }}
-"""  # noqa: E501
+set = {{ "dispatch.policy" = "dpgmm", "dispatch.travel_times" = "dynamic" }}
+product = {{ "dispatch.w_r" = {positive}, "fleet.size" = {list(fleets)} }}
+"""
+    # dpgmm at w_r = 0 plans exactly as reactive does (tests/test_dispatch.py), so the
+    # w_r = 0 point is the reactive run, which the congestion study has at the default fleet.
+    if len(positive) < len(w_r):
+        text += f"""
+[[group]]
+name = "w_r0"
+set = {{ "dispatch.policy" = "reactive", "dispatch.travel_times" = "dynamic" }}
+product = {{ "fleet.size" = {list(fleets)} }}
+"""
     write_text_atomic(path, text)
     return path
 
@@ -126,7 +152,24 @@ def _ontime_waits(sweep_dir: Path, rows: list[dict[str, Any]]) -> list[float]:
     return waits
 
 
+def _w_r_runs(rows: list[dict[str, Any]], fleet: int, w_r: float) -> list[dict[str, Any]]:
+    """The w_r sweep's runs at `fleet` and `w_r` (the reactive runs at 0)."""
+    if w_r == 0:
+        return _runs(rows, group="w_r0", **{"fleet.size": fleet})
+    return _runs(rows, group="w_r", **{"fleet.size": fleet, "dispatch.w_r": float(w_r)})
+
+
+def _paired_change(base: list[dict[str, Any]], runs: list[dict[str, Any]], key: str
+                   ) -> Estimate:  # fmt: skip
+    """The relative change of `key` from `base` to `runs`, paired by seed."""
+    at = {r["sim.seed"]: number(r[key]) for r in base}
+    return estimate([number(r[key]) / at[r["sim.seed"]] - 1 for r in runs
+                     if r["sim.seed"] in at])  # fmt: skip
+
+
 def _pct(e: Estimate) -> str:
+    if e.n == 0:
+        return "-"
     if e.n < 2:
         return f"{100 * e.mean:.1f}%"
     return f"{100 * e.mean:.1f}% ± {100 * e.half_width:.1f}"
@@ -135,31 +178,43 @@ def _pct(e: Estimate) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--w-r", type=float, nargs="+", default=[0.0, 0.2, 1.0, 5.0, 20.0])
+    parser.add_argument("--w-r", type=float, nargs="+", default=[0.0, 1.0, 5.0, 20.0, 100.0])
     parser.add_argument("--fleet", type=int, default=900, help="the paper's fleet")
     parser.add_argument("--small-fleet", type=int, default=300)
     parser.add_argument("--workers", type=int)
-    parser.add_argument("--sweep-dir", type=Path, default=ROOT / "results" / "sweeps" / "paper")
+    parser.add_argument("--sweep-dir", type=Path,
+                        default=ROOT / "results" / "reference" / "paper_sweep")  # fmt: skip
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "reference")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--skip-partition", action="store_true")
+    parser.add_argument("--skip-sweep", action="store_true",
+                        help="run no run: write the table from the sweep as it stands")
     parser.add_argument("--reuse", action="append", type=Path, metavar="SWEEP_DIR",
                         help="take runs complete in another sweep from there (default: the "
                         "congestion study's, where it is)")  # fmt: skip
     args = parser.parse_args()
     out = ensure_output_dir(args.out)
     figures = ensure_output_dir(out / "paper")
-    part = None if args.skip_partition else _partition_rows(args.seeds, args.set)
-    path = _sweep_file(ensure_output_dir(args.sweep_dir) / "paper_sweep.toml", args.seeds,
+    sweep_dir = ensure_output_dir(args.sweep_dir)
+    part = None if args.skip_partition else _partition_rows(
+        args.seeds, args.set, sweep_dir / "partition_rows.json")
+    path = _sweep_file(ensure_output_dir(sweep_dir) / "paper_sweep.toml", args.seeds,
                        args.w_r, (args.fleet, args.small_fleet), args.set)  # fmt: skip
     reuse = args.reuse
     if reuse is None:  # its runs at the default level are the Fig. 7 runs
         congestion = ROOT / "results" / "reference" / "congestion"
         reuse = [congestion] if (congestion / "sweep.csv").is_file() else []
-    rows = run_sweep(load_sweep(path), args.sweep_dir, workers=args.workers, reuse=reuse)
+    sweep = load_sweep(path)
+    if args.skip_sweep:
+        wanted = {run.run_id for run in sweep.runs}
+        csv_path = sweep_dir / SWEEP_CSV
+        rows = [r for r in read_sweep_csv(csv_path) if r["run_id"] in wanted] \
+            if csv_path.is_file() else []  # fmt: skip
+    else:
+        rows = run_sweep(sweep, sweep_dir, workers=args.workers, reuse=reuse)
     lines = ["# The paper, side by side", "",
              f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over them. "
-             f"Made by `python tools/reproduce_paper.py` (sweep in {args.sweep_dir}).", "",
+             f"Made by `python tools/reproduce_paper.py` (sweep in {sweep_dir}).", "",
              "| figure | paper | ours | difference | why |", "|---|---|---|---|---|"]  # fmt: skip
 
     def row(key: str, name: str, paper: str, ours: str, diff: str) -> None:
@@ -196,20 +251,24 @@ def main() -> int:
         ontime = _est(dp, "ontime_rate")
         row("ontime" + mode, f"on-time share, dpgmm{tag}", "87% (static)", _pct(ontime),
             f"{100 * (ontime.mean - 0.87):+.1f} pt")  # fmt: skip
-        change = estimate([number(b["wait_mean_s"]) / number(a["wait_mean_s"]) - 1
-                           for a in re for b in dp if a["sim.seed"] == b["sim.seed"]])  # fmt: skip
+        change = _paired_change(re, dp, "wait_mean_s")
         row("wait" + mode, f"mean wait, dpgmm over reactive{tag}", "+12%", _pct(change),
             f"{100 * (change.mean - 0.12):+.1f} pt")  # fmt: skip
-        _wait_figure(figures / f"fig7c_{mode}.png", _ontime_waits(args.sweep_dir, re),
-                     _ontime_waits(args.sweep_dir, dp), mode)  # fmt: skip
-    lines += ["", "## dispatch.w_r (dpgmm)", "",
+        _wait_figure(figures / f"fig7c_{mode}.png", _ontime_waits(sweep_dir, re),
+                     _ontime_waits(sweep_dir, dp), mode)  # fmt: skip
+    lines += ["", "## dispatch.w_r (dpgmm, dynamic travel times; w_r = 0 is reactive)", "",
               "| fleet | w_r | customers per vehicle | km per served customer | mean wait (s) "
-              "| idle share |", "|---|---|---|---|---|---|"]  # fmt: skip
+              "| mean wait vs w_r = 0 | on time | idle share |",
+              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for fleet in (args.fleet, args.small_fleet):
+        base = _w_r_runs(rows, fleet, 0.0)
         for w in args.w_r:
-            runs = _runs(rows, group="w_r", **{"fleet.size": fleet, "dispatch.w_r": float(w)})
+            runs = _w_r_runs(rows, fleet, w)
             cells = [str(_est(runs, k)) for k in ("customers_per_vehicle_mean",
-                     "distance_per_served_km", "wait_mean_s", "idle_share_mean")]  # fmt: skip
+                     "distance_per_served_km", "wait_mean_s")]  # fmt: skip
+            cells.append(_pct(_paired_change(base, runs, "wait_mean_s")))
+            cells.append(_pct(_est(runs, "ontime_rate")))
+            cells.append(str(_est(runs, "idle_share_mean")))
             lines.append(f"| {fleet} | {w:g} | " + " | ".join(cells) + " |")
     _w_r_figure(figures / "w_r.png", rows, args.w_r, (args.fleet, args.small_fleet))
     write_text_atomic(out / "paper.md", "\n".join(lines) + "\n")
@@ -243,9 +302,7 @@ def _w_r_figure(path: Path, rows: list[dict[str, Any]], w_r: Sequence[float],
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6))
     for ax, (key, title) in zip(axes, keys, strict=True):
         for fleet in fleets:
-            ests = [_est(_runs(rows, group="w_r", **{"fleet.size": fleet,
-                                                     "dispatch.w_r": float(w)}), key)
-                    for w in w_r]  # fmt: skip
+            ests = [_est(_w_r_runs(rows, fleet, w), key) for w in w_r]
             mean = np.array([e.mean for e in ests])
             half = np.array([e.half_width if e.n > 1 else 0.0 for e in ests])
             (line,) = ax.plot(range(len(w_r)), mean, marker="o", label=f"{fleet} taxis")
