@@ -351,16 +351,18 @@ def run_sweep(
         by_id: dict[str, Any] = {}
         # Every setting's first seed before any setting's second, so that a sweep
         # stopped early covers its whole grid, and a reference run before the runs it
-        # serves. Dask runs what it holds in its own order, so it is handed only a
-        # few runs more than it has workers, a new one as each ends.
+        # serves. Dask runs what it holds in its own order, so the local cluster is
+        # handed only one run more than it has workers, a new one as each ends. A
+        # cluster of the user's gets them all (with priorities to match): it may
+        # scale with what it is given, and its workers may join late.
         pending = {run.run_id for run in todo}
         queue = iter(sorted(todo, key=lambda r: (r.replicate, r.run_id in needs)))
         done = as_completed()
         ended = 0
 
         def feed() -> None:
-            slots = max(2, sum(client.nthreads().values()) + 1) - (len(futures) - ended)
-            for run in itertools.islice(queue, max(0, slots)):
+            slots = len(todo) if scheduler else max(2, sum(client.nthreads().values()) + 1)
+            for run in itertools.islice(queue, max(0, slots - (len(futures) - ended))):
                 ref = needs.get(run.run_id, "")
                 after = by_id.get(ref) if ref in pending else None
                 future = client.submit(
@@ -374,8 +376,8 @@ def run_sweep(
                 by_id[run.run_id] = future
                 done.add(future)
 
-        feed()
         try:
+            feed()
             for future in done:
                 run = futures[future]
                 try:
@@ -450,9 +452,10 @@ def _runs_it(pid: int, run_id: str) -> bool:
     if not Path("/proc/self/cmdline").exists():  # no /proc here: trust the file
         return _alive(pid)
     try:
-        return run_id in cmdline.read_bytes().decode("utf-8", "replace")
+        argv = cmdline.read_bytes().decode("utf-8", "replace").split("\0")
     except OSError:
         return False
+    return "cosim.cli" in argv and any(a.endswith(f"runs/{run_id}") for a in argv)
 
 
 def _alive(pid: int) -> bool:

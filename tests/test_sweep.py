@@ -448,19 +448,25 @@ product = { "dispatch.w_r" = [0.0, 1.0, 5.0] }
         assert order.index(run_id) <= k + 1, (k, [replicate[r] for r in ran])
 
 
-def test_stopping_a_sweep_signals_only_its_own_runs(tmp_path: Path) -> None:
+def test_stopping_a_sweep_signals_only_its_own_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A pid file left by a killed sweep names a process that is not its run: that one
     is left alone and the file goes; a live run named by its file gets the SIGINT."""
     import subprocess
     import sys
 
+    import cosim.sweep as sweep_module
     from cosim.sweep import _stop_runs
 
     logs = tmp_path / "logs"
     logs.mkdir()
     sleeper = "import time; time.sleep(60)"
     other = subprocess.Popen([sys.executable, "-c", sleeper])
-    ours = subprocess.Popen([sys.executable, "-c", sleeper, "--out", "runs/0123abcd"])
+    ours = subprocess.Popen([sys.executable, "-c", sleeper, "cosim.cli", "run", "--out",
+                             str(tmp_path / "runs" / "0123abcd")])  # fmt: skip
+    # Only a sweep in the background signals its runs itself (pytest -s in a terminal).
+    monkeypatch.setattr(sweep_module, "_foreground", lambda: False)
     try:
         (logs / "feedbeef.pid").write_text(str(other.pid))
         (logs / "0123abcd.pid").write_text(str(ours.pid))

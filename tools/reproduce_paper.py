@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -162,9 +163,10 @@ def _w_r_runs(rows: list[dict[str, Any]], fleet: int, w_r: float) -> list[dict[s
 def _paired_change(base: list[dict[str, Any]], runs: list[dict[str, Any]], key: str
                    ) -> Estimate:  # fmt: skip
     """The relative change of `key` from `base` to `runs`, paired by seed."""
-    at = {r["sim.seed"]: number(r[key]) for r in base}
-    return estimate([number(r[key]) / at[r["sim.seed"]] - 1 for r in runs
-                     if r["sim.seed"] in at])  # fmt: skip
+    at = {r["sim.seed"]: number(r.get(key)) for r in base}
+    return estimate([number(r.get(key)) / at[r["sim.seed"]] - 1 for r in runs
+                     if math.isfinite(at.get(r["sim.seed"], math.nan))
+                     and at[r["sim.seed"]] != 0])  # fmt: skip
 
 
 def _pct(e: Estimate) -> str:
