@@ -69,7 +69,8 @@ def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
         if str(seed) in kept["seeds"]:
             continue
         config = load_config(None, [*sets, f"partition.seed={seed}"])
-        s = run_partition(config, progress=True).summary
+        # Only the DPGMM's own K is compared: the table needs no other.
+        s = run_partition(config, progress=True, comparison_k=()).summary
         k = s["dpgmm"]["n_clusters"]
         rows = {(r["method"], r["space"]): r for r in s["comparison"] if r["k"] == k}
         dp, km = rows[("dpgmm", "mds")], rows.get(("kmeans", "cartesian"), {})
