@@ -161,6 +161,14 @@ def _w_r_runs(rows: list[dict[str, Any]], fleet: int, w_r: float) -> list[dict[s
     return _runs(rows, group="w_r", **{"fleet.size": fleet, "dispatch.w_r": float(w_r)})
 
 
+def _paired_diff(base: list[dict[str, Any]], runs: list[dict[str, Any]], key: str
+                 ) -> Estimate:  # fmt: skip
+    """The difference of `key` from `base` to `runs`, paired by seed."""
+    at = {r["sim.seed"]: number(r.get(key)) for r in base}
+    return estimate([number(r.get(key)) - at[r["sim.seed"]] for r in runs
+                     if r["sim.seed"] in at])  # fmt: skip
+
+
 def _paired_change(base: list[dict[str, Any]], runs: list[dict[str, Any]], key: str
                    ) -> Estimate:  # fmt: skip
     """The relative change of `key` from `base` to `runs`, paired by seed."""
@@ -168,6 +176,10 @@ def _paired_change(base: list[dict[str, Any]], runs: list[dict[str, Any]], key: 
     return estimate([number(r.get(key)) / at[r["sim.seed"]] - 1 for r in runs
                      if math.isfinite(at.get(r["sim.seed"], math.nan))
                      and at[r["sim.seed"]] != 0])  # fmt: skip
+
+
+def _signed(text: str) -> str:
+    return text if text.startswith(("-", "+")) else f"+{text}"
 
 
 def _pct(e: Estimate) -> str:
@@ -215,63 +227,77 @@ def main() -> int:
             if csv_path.is_file() else []  # fmt: skip
     else:
         rows = run_sweep(sweep, sweep_dir, workers=args.workers, reuse=reuse)
+    try:
+        where = sweep_dir.resolve().relative_to(ROOT)
+    except ValueError:
+        where = sweep_dir
     lines = ["# The paper, side by side", "",
-             f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over them. "
-             f"Made by `python tools/reproduce_paper.py` (sweep in {sweep_dir}).", "",
-             "| figure | paper | ours | difference | why |", "|---|---|---|---|---|"]  # fmt: skip
+             f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over the "
+             "seeds complete (n); a difference between policies is paired by seed. Made by "
+             f"`python tools/reproduce_paper.py` (sweep in `{where}`).", "",
+             "| figure | paper | ours | difference | n | why |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
 
-    def row(key: str, name: str, paper: str, ours: str, diff: str) -> None:
-        lines.append(f"| {name} | {paper} | {ours} | {diff} | {NOTES.get(key, '')} |")
+    def row(key: str, name: str, paper: str, ours: str, diff: str, n: int) -> None:
+        lines.append(f"| {name} | {paper} | {ours} | {diff} | {n} | {NOTES.get(key, '')} |")
 
     if part is not None:
         mape, k = estimate(part["mape"]), estimate(part["k"])
         below = estimate([1 - d / m for d, m in zip(part["tt_dp"], part["tt_km"], strict=True)])
         std_dp, std_km = estimate(part["std_dp"]), estimate(part["std_km"])
-        row("mape", "MDS MAPE at 18 dims", "5%", _pct(mape), f"{100 * (mape.mean - 0.05):+.2f} pt")
-        row("k", "K (regions)", "30", str(k), f"{k.mean - 30:+.1f}")
+        n = mape.n
+        row("mape", "MDS MAPE at 18 dims", "5%", _pct(mape),
+            f"{100 * (mape.mean - 0.05):+.2f} pt", n)  # fmt: skip
+        row("k", "K (regions)", "30", str(k), f"{k.mean - 30:+.1f}", n)
         row("tt", "in-cluster travel time, DPGMM below k-means at the same K", "> 10%",
-            _pct(below), f"{100 * (below.mean - 0.10):+.1f} pt")  # fmt: skip
+            _pct(below), f"{100 * (below.mean - 0.10):+.1f} pt", n)  # fmt: skip
         row("std", "per-cluster std, DPGMM / k-means (s)", "11.82 / 16.88",
-            f"{std_dp} / {std_km}", f"{std_dp.mean - 11.82:+.1f} / {std_km.mean - 16.88:+.1f}")
+            f"{std_dp} / {std_km}", f"{std_dp.mean - 11.82:+.1f} / {std_km.mean - 16.88:+.1f}",
+            n)  # fmt: skip
     for mode in ("static", "predictive"):
         re, dp = _runs(rows, group="fig7", policy="reactive", travel_times=mode), \
             _runs(rows, group="fig7", policy="dpgmm", travel_times=mode)  # fmt: skip
-        if not re or not dp:
+        # Both policies over the seeds where both ran, so that their columns compare.
+        both = {r["sim.seed"] for r in re} & {r["sim.seed"] for r in dp}
+        re, dp = [r for r in re if r["sim.seed"] in both], [r for r in dp if r["sim.seed"] in both]
+        if not both:
             continue
         tag = f" ({mode})"
-        for key, name in (("customers_per_vehicle_mean", "customers per vehicle"),
-                          ("distance_per_served_km", "km per served customer"),
-                          ("idle_share_mean", "idle share of the fleet")):  # fmt: skip
+        for key, name, paper in (
+            ("customers_per_vehicle_mean", "customers per vehicle", "DPGMM higher"),
+            ("distance_per_served_km", "km per served customer", "DPGMM lower"),
+            ("idle_share_mean", "idle share of the fleet", "DPGMM larger"),
+            ("service_rate", "served share", "100%"),
+            ("ontime_rate", "on-time share", "87% (static)"),
+        ):  # fmt: skip
+            share = key in ("service_rate", "ontime_rate")
             a, b = _est(re, key), _est(dp, key)
-            paper = {"customers_per_vehicle_mean": "DPGMM higher",
-                     "distance_per_served_km": "DPGMM lower",
-                     "idle_share_mean": "DPGMM larger"}[key]  # fmt: skip
-            row(key + mode, f"{name}: reactive / dpgmm{tag}", paper, f"{a} / {b}",
-                f"{b.mean - a.mean:+.3f}")  # fmt: skip
-        served = _est(dp, "service_rate")
-        row("served" + mode, f"served share, dpgmm{tag}", "100%", _pct(served),
-            f"{100 * (served.mean - 1):+.1f} pt")  # fmt: skip
-        ontime = _est(dp, "ontime_rate")
-        row("ontime" + mode, f"on-time share, dpgmm{tag}", "87% (static)", _pct(ontime),
-            f"{100 * (ontime.mean - 0.87):+.1f} pt")  # fmt: skip
+            diff = _paired_diff(re, dp, key)
+            ours = f"{_pct(a)} / {_pct(b)}" if share else f"{a} / {b}"
+            shown = _signed(_pct(diff).replace("%", " pt", 1) if share else str(diff))
+            row(key + mode, f"{name}: reactive / dpgmm{tag}", paper, ours,
+                f"dpgmm {shown}", diff.n)  # fmt: skip
         change = _paired_change(re, dp, "wait_mean_s")
-        row("wait" + mode, f"mean wait, dpgmm over reactive{tag}", "+12%", _pct(change),
-            f"{100 * (change.mean - 0.12):+.1f} pt")  # fmt: skip
+        row("wait" + mode, f"mean wait, dpgmm over reactive{tag}", "+12%",
+            _signed(_pct(change)),
+            f"{100 * (change.mean - 0.12):+.1f} pt against the paper", change.n)  # fmt: skip
         _wait_figure(figures / f"fig7c_{mode}.png", _ontime_waits(sweep_dir, re),
                      _ontime_waits(sweep_dir, dp), mode)  # fmt: skip
     lines += ["", "## dispatch.w_r (dpgmm, dynamic travel times; w_r = 0 is reactive)", "",
               "| fleet | w_r | customers per vehicle | km per served customer | mean wait (s) "
-              "| mean wait vs w_r = 0 | on time | idle share |",
-              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| mean wait vs w_r = 0 | on time | idle share | n |",
+              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for fleet in (args.fleet, args.small_fleet):
         base = _w_r_runs(rows, fleet, 0.0)
         for w in args.w_r:
             runs = _w_r_runs(rows, fleet, w)
             cells = [str(_est(runs, k)) for k in ("customers_per_vehicle_mean",
                      "distance_per_served_km", "wait_mean_s")]  # fmt: skip
-            cells.append(_pct(_paired_change(base, runs, "wait_mean_s")))
+            cells.append(_signed(_pct(_paired_change(base, runs, "wait_mean_s")))
+                         if w != 0 else "(the baseline)")  # fmt: skip
             cells.append(_pct(_est(runs, "ontime_rate")))
             cells.append(str(_est(runs, "idle_share_mean")))
+            cells.append(str(len(runs)))
             lines.append(f"| {fleet} | {w:g} | " + " | ".join(cells) + " |")
     _w_r_figure(figures / "w_r.png", rows, args.w_r, (args.fleet, args.small_fleet))
     write_text_atomic(out / "paper.md", "\n".join(lines) + "\n")
