@@ -241,7 +241,9 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     assert report.returncode == 0, report.stderr
     assert "2 complete, 1 not" in report.stdout and (out / "sweep.png").exists()
     table = (out / "table.md").read_text(encoding="utf-8")
-    assert "| reactive dynamic |" in table and "(n=1)" in table
+    ontime = table.split("# service rate")[0]
+    cells = [f"{100 * float(r['ontime_rate']):.1f}% (n=1)" for r in rows[:2]]
+    assert f"| reactive | {cells[0]} | {cells[1]} |" in ontime
     # The runs as run folders: one column per background level, named by it.
     runs = run_cli("report", *(out / "runs" / r["run_id"] for r in rows[:2]), "--out", tmp_path)
     assert runs.returncode == 0, runs.stderr
