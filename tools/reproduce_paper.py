@@ -182,12 +182,12 @@ def _signed(text: str) -> str:
     return text if text.startswith(("-", "+")) else f"+{text}"
 
 
-def _pct(e: Estimate) -> str:
+def _pct(e: Estimate, *, digits: int = 1) -> str:
     if e.n == 0:
         return "-"
     if e.n < 2:
-        return f"{100 * e.mean:.1f}%"
-    return f"{100 * e.mean:.1f}% ± {100 * e.half_width:.1f}"
+        return f"{100 * e.mean:.{digits}f}%"
+    return f"{100 * e.mean:.{digits}f}% ± {100 * e.half_width:.{digits}f}"
 
 
 def main() -> int:
@@ -246,7 +246,7 @@ def main() -> int:
         below = estimate([1 - d / m for d, m in zip(part["tt_dp"], part["tt_km"], strict=True)])
         std_dp, std_km = estimate(part["std_dp"]), estimate(part["std_km"])
         n = mape.n
-        row("mape", "MDS MAPE at 18 dims", "5%", _pct(mape),
+        row("mape", "MDS MAPE at 18 dims", "5%", _pct(mape, digits=2),
             f"{100 * (mape.mean - 0.05):+.2f} pt", n)  # fmt: skip
         row("k", "K (regions)", "30", str(k), f"{k.mean - 30:+.1f}", n)
         row("tt", "in-cluster travel time, DPGMM below k-means at the same K", "> 10%",
