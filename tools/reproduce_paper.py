@@ -49,8 +49,31 @@ PAPER = {
     "mape": 0.05, "k": 30, "tt_below_kmeans": 0.10, "std_dpgmm_s": 11.82, "std_kmeans_s": 16.88,
     "served": 1.0, "ontime_static": 0.87, "wait_change": 0.12,
 }  # fmt: skip
-# A word on why ours differs, per row; written after looking at the results.
-NOTES: dict[str, str] = {}
+# A word on why ours differs, per row; written after looking at the results
+# (results/reference/paper.md, 2026-12-17).
+_WEAK = ("at the default w_r = 1 dpgmm plans nearly as reactive does (the difference is "
+         "within its interval); the w_r table shows the paper's direction from w_r = 20 "
+         "to 100 at 900 taxis")  # fmt: skip
+NOTES: dict[str, str] = {
+    "mape": "the paper's objective (p = 2, 18 dims) on our network: it matches",
+    "k": "more regions than the paper's: K follows the prior's covariance scale "
+         "(partition.cov_shrink = 20) more than the data (issue 13)",
+    "tt": "the DPGMM's regions are about as tight as k-means' at its K; EM-GMM in the same "
+          "MDS space does beat k-means (issue 13), so the loss is in the sampler's regions, "
+          "not in the embedding",
+    "std": "seconds on another network; as in the paper, the DPGMM's regions are more "
+           "even than k-means'",
+    **{f"{key}{mode}": _WEAK for mode in ("static", "predictive")
+       for key in ("customers_per_vehicle_mean", "distance_per_served_km", "idle_share_mean",
+                   "wait")},
+    **{f"service_rate{mode}": "the rest were rejected: no taxi could reach them within "
+       "dispatch.reject_after_s" for mode in ("static", "predictive")},
+    "ontime_ratestatic": "static plans on the link speeds at the end of the warm-up, held "
+                         "fixed; the evening traffic (0.16) slows after that, so taxis "
+                         "arrive late",
+    "ontime_ratepredictive": "the default forecast of link times (issue 11) removes most "
+                             "of the static plans' lateness",
+}  # fmt: skip
 
 
 PARTITION_KEYS = ("mape", "k", "tt_dp", "tt_km", "std_dp", "std_km")
