@@ -69,8 +69,8 @@ NOTES: dict[str, str] = {
     **{f"service_rate{mode}": "the rest were rejected: no taxi could reach them within "
        "dispatch.reject_after_s" for mode in ("static", "predictive")},
     "ontime_ratestatic": "static plans on the link speeds at the end of the warm-up, held "
-                         "fixed; the evening traffic (0.16) slows after that, so taxis "
-                         "arrive late",
+                         "fixed, while SUMO's link times change through the evening peak "
+                         "(dynamic times: 92-94% on time)",
     "ontime_ratepredictive": "the default forecast of link times (issue 11) removes most "
                              "of the static plans' lateness",
 }  # fmt: skip
