@@ -339,7 +339,7 @@ def run_sweep(
              if run.config in configs}  # fmt: skip
     for run in sweep.runs:
         if rows[run.run_id]["status"] == "complete":
-            _adopt(waiting_for, run.run_id, out)
+            _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
     if not todo:
         return _ordered(sweep, rows)
     bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run",
@@ -386,7 +386,7 @@ def run_sweep(
                     rows[run.run_id] = {"status": "failed", "exit_status": "",
                                         "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
                 if rows[run.run_id]["status"] == "complete":
-                    _adopt(waiting_for, run.run_id, out)
+                    _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
                 _write_rows(out, sweep, rows)
                 bar.update(1)
                 failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
@@ -479,11 +479,21 @@ def _references(runs: Sequence[SweepRun]) -> dict[str, list[Config]]:
     return out
 
 
-def _adopt(waiting_for: Mapping[str, list[Config]], run_id: str, out: Path) -> None:
-    from cosim.forecast import adopt_reference
+def _folder(out: Path, rows: Mapping[str, Mapping[str, Any]], run_id: str) -> Path:
+    """Where run `run_id` of this sweep keeps its outputs (see `run_dir_of`)."""
+    return run_dir_of(out, {**rows[run_id], "run_id": run_id})
 
+
+def _adopt(waiting_for: Mapping[str, list[Config]], run_id: str, folder: Path) -> None:
+    """Cache the profiles that wait for run `run_id`, complete in `folder` (its own
+    sweep's or the one it was reused from)."""
+    from cosim.forecast import adopt_reference
+    from cosim.traffic.traversals import TRAVERSALS_FILE
+
+    if not (folder / TRAVERSALS_FILE).is_file():
+        return  # carried as a row only: the runs it would serve make their own reference
     for config in waiting_for.get(run_id, []):
-        adopt_reference(config, out / "runs" / run_id)
+        adopt_reference(config, folder)
 
 
 def _ordered(sweep: Sweep, rows: Mapping[str, dict[str, Any]]) -> list[dict[str, Any]]:

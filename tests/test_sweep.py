@@ -478,3 +478,17 @@ def test_stopping_a_sweep_signals_only_its_own_runs(
     finally:
         other.kill()
         ours.kill()
+
+
+def test_a_reference_carried_as_a_row_only_serves_no_profile(tmp_path: Path) -> None:
+    """A complete dynamic run whose folder is elsewhere or gone (reused, or a committed
+    table) is not read from this sweep's runs/: its oracle runs make their own."""
+    from cosim.forecast import profile_path
+    from cosim.sweep import _adopt, run_dir_of
+
+    oracle = load_config(None, ["dispatch.travel_times=oracle", "sim.seed=97531"])
+    row = {"run_id": "0123abcd", "reused_from": str(tmp_path / "elsewhere")}
+    folder = run_dir_of(tmp_path / "sweep", row)
+    assert folder == tmp_path / "elsewhere" / "runs" / "0123abcd"
+    _adopt({"0123abcd": [oracle]}, "0123abcd", folder)  # no folder there: nothing to read
+    assert not profile_path(oracle).exists()
