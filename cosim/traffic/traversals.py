@@ -250,7 +250,9 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     ]  # fmt: skip
     if not lines:
         return
-    with gzip.open(path, "at", encoding="utf-8", newline="") as stream:
+    # Level 1, not gzip's default 9: on one run's 11.8 MB of traversals (0.24) level 9
+    # took 29 s and level 1 took 1.1 s (a busy machine), for a file 40% larger.
+    with gzip.open(path, "at", compresslevel=1, encoding="utf-8", newline="") as stream:
         stream.write("\n".join(lines) + "\n")
 
 
