@@ -73,6 +73,11 @@ class TrafficConfig:
     # background instead of the synthetic one; trips are routed once and cached. With
     # them, background_scale defaults to 1 (their own volume).
     route_files: tuple[str, ...] = ()
+    # SUMO's --routing-algorithm: its own routing of taxis (every dispatchTaxi, and all of
+    # the work of its built-in dispatchers). "astar" routed 1.35 times as fast as
+    # "dijkstra" on the default network, but breaks ties between equal routes otherwise,
+    # so ours keeps dijkstra for results comparable with earlier runs.
+    routing_algorithm: str = "dijkstra"
 
 
 @dataclass(frozen=True)
@@ -169,7 +174,9 @@ def _sections() -> list[dataclasses.Field[Any]]:
 # (the working folder for --set), and are stored absolute so config.toml re-runs anywhere.
 _PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source"),
               ("traffic", "route_files")}  # fmt: skip
-_UNHASHED_WHEN: dict[tuple[str, str], Any] = {("traffic", "route_files"): ()}
+_UNHASHED_WHEN: dict[tuple[str, str], Any] = {
+    ("traffic", "route_files"): (), ("traffic", "routing_algorithm"): "dijkstra",
+}
 
 
 def _absolute(section: str, key: str, value: Any, base: Path) -> Any:
@@ -201,6 +208,7 @@ _CHOICES = {
     ("demand", "profile"): ("evening_peak", "flat"),
     ("dispatch", "travel_times"): ("dynamic", "static", "predictive", "oracle"),
     ("dispatch", "policy"): tuple(POLICIES),
+    ("traffic", "routing_algorithm"): ("dijkstra", "astar"),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

@@ -213,7 +213,7 @@ class EpochLoop:
             ensure_output_dir(self.out / "sumo"), dispatcher=spec.sumo_algorithm,
             period_s=disp.epoch_s, capacity=cfg.fleet.capacity, speed_dev=cfg.fleet.speed_dev,
             extra=["--time-to-teleport", repr(cfg.traffic.teleport_after_s or -1.0),
-                   *self.sumo_options],
+                   "--routing-algorithm", cfg.traffic.routing_algorithm, *self.sumo_options],
         )  # fmt: skip
         kernel = SumoKernel(
             demand.net_path, ids, route_files=routes, begin_s=begin - cfg.traffic.warmup_s,

@@ -43,6 +43,21 @@ def test_dump_round_trip(tmp_path: Path) -> None:
     assert load_config(None, ["demand.seed=4"]).run_id() != c.run_id()
 
 
+def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
+    """A key that did not exist when a run was made hashes as before while it holds
+    its default: the committed study's complete rows keep their ids."""
+    from cosim.sweep import load_sweep, read_sweep_csv
+
+    root = Path(__file__).resolve().parents[1] / "results" / "reference" / "congestion"
+    ids = {run.run_id for run in load_sweep(root / "sweep.toml").runs}
+    complete = [r["run_id"] for r in read_sweep_csv(root / "sweep.csv")
+                if r["status"] == "complete" and not r.get("reused_from")]  # fmt: skip
+    assert len(complete) > 20
+    assert set(complete) <= ids
+    astar = load_config(None, ["traffic.routing_algorithm=astar"])
+    assert astar.run_id() != load_config(None, []).run_id()
+
+
 @pytest.mark.parametrize(
     ("override", "message"),
     [
@@ -54,6 +69,7 @@ def test_dump_round_trip(tmp_path: Path) -> None:
         ("demand.mod_share=1.5", "demand.mod_share must be between 0 and 1"),
         ("traffic.background_scale=-1", "must not be negative"),
         ("dispatch.travel_times=sometimes", "must be one of dynamic, static"),
+        ("traffic.routing_algorithm=CH", "must be one of dijkstra, astar"),
         ("demand.strict=yes", "must be true or false"),
         ("demand.seed=-1", "must not be negative"),
         ("fleet.size=1" + "0" * 400, "too large|sensible size"),

@@ -145,7 +145,7 @@ def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path
         "network.path": small_town, "demand.trips_per_hour": 6000, "demand.mod_share": 0.02,
         "traffic.background_scale": 0.3, "traffic.warmup_s": 120, "fleet.size": 4,
         "fleet.capacity": CAPACITY, "dispatch.policy": "sumo:greedyShared",
-        "sim.begin_s": 61320, "sim.duration_s": 900,
+        "sim.begin_s": 61320, "sim.duration_s": 900, "traffic.routing_algorithm": "astar",
     }  # fmt: skip
     args = [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
     result = run_cli("run", "--out", out, *args)
@@ -156,6 +156,8 @@ def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path
     assert (summary["requests_served"] + summary["requests_rejected"]
             + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
     assert "served" in result.stdout  # the table
+    # SUMO heads its outputs with the options it ran with.
+    assert '<routing-algorithm value="astar"/>' in (out / "sumo" / "tripinfo.xml").read_text()
     rides = sumo_rides(out)
     for r in read_requests(out):
         if r["status"] == "served":
