@@ -160,21 +160,38 @@ def _est(rows: list[dict[str, Any]], key: str) -> Estimate:
     return estimate([number(r.get(key)) for r in rows])
 
 
-def _ontime_waits(sweep_dir: Path, rows: list[dict[str, Any]]) -> list[float]:
-    """The waits of the customers served within both limits, over the runs whose
-    folders are here."""
-    waits = []
+WAIT_BIN_S = 5.0  # the Fig. 7(c) histogram's bins; on-time waits are within max_wait_s
+
+
+def _ontime_wait_counts(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[list[int], int]:
+    """The histogram (WAIT_BIN_S bins from 0) of the waits of customers served within
+    both limits, summed over `rows`, and how many runs it holds. A run's counts are
+    kept in `ontime_waits.json` beside the sweep, for when its folder is gone."""
+    cache = sweep_dir / "ontime_waits.json"
+    stored: dict[str, list[int]] = json.loads(cache.read_text()) if cache.is_file() else {}
+    total: list[int] = []
+    held = 0
     for r in rows:
         run = run_dir_of(sweep_dir, r)
-        if not (run / "requests.csv").is_file():
+        if (run / "requests.csv").is_file():
+            config = load_config(run / "config.toml")
+            fresh = [0] * math.ceil(config.dispatch.max_wait_s / WAIT_BIN_S)
+            with open(run / "requests.csv", newline="") as stream:
+                for q in csv.DictReader(stream):
+                    wait = float(q["wait_s"]) if q["status"] == "served" else math.inf
+                    if (wait <= config.dispatch.max_wait_s
+                            and float(q["delay_s"]) <= config.dispatch.max_delay_s):  # fmt: skip
+                        fresh[min(int(wait // WAIT_BIN_S), len(fresh) - 1)] += 1
+            stored[r["run_id"]] = fresh
+        counts = stored.get(r["run_id"])
+        if counts is None:
             continue
-        config = load_config(run / "config.toml")
-        with open(run / "requests.csv", newline="") as stream:
-            for q in csv.DictReader(stream):
-                if (q["status"] == "served" and float(q["wait_s"]) <= config.dispatch.max_wait_s
-                        and float(q["delay_s"]) <= config.dispatch.max_delay_s):  # fmt: skip
-                    waits.append(float(q["wait_s"]))
-    return waits
+        held += 1
+        total += [0] * (len(counts) - len(total))
+        for i, c in enumerate(counts):
+            total[i] += c
+    write_text_atomic(cache, json.dumps(stored, sort_keys=True) + "\n")
+    return total, held
 
 
 def _w_r_runs(rows: list[dict[str, Any]], fleet: int, w_r: float) -> list[dict[str, Any]]:
@@ -304,8 +321,16 @@ def main() -> int:
         row("wait" + mode, f"mean wait, dpgmm over reactive{tag}", "+12%",
             _signed(_pct(change)),
             f"{100 * (change.mean - 0.12):+.1f} pt against the paper", change.n)  # fmt: skip
-        _wait_figure(figures / f"fig7c_{mode}.png", _ontime_waits(sweep_dir, re),
-                     _ontime_waits(sweep_dir, dp), mode)  # fmt: skip
+        (re_counts, re_n), (dp_counts, dp_n) = (_ontime_wait_counts(sweep_dir, runs)
+                                                for runs in (re, dp))  # fmt: skip
+        if re_n < len(re) or dp_n < len(dp):
+            # A figure from fewer runs than the table's would not be the table's.
+            print(f"reproduce_paper: fig7c_{mode}.png left as it was: the waits of "
+                  f"{len(re) - re_n + len(dp) - dp_n} of its {len(re) + len(dp)} runs are "
+                  "not here (no run folder, and not in ontime_waits.json)", file=sys.stderr)
+        else:
+            _wait_figure(figures / f"fig7c_{mode}.png", re_counts, dp_counts, mode,
+                         runs=re_n + dp_n)  # fmt: skip
     lines += ["", "## dispatch.w_r (dpgmm, dynamic travel times; w_r = 0 is reactive)", "",
               "| fleet | w_r | customers per vehicle | km per served customer | mean wait (s) "
               "| mean wait vs w_r = 0 | on time | idle share | n |",
@@ -330,15 +355,19 @@ def main() -> int:
     return 0
 
 
-def _wait_figure(path: Path, reactive: list[float], dpgmm: list[float], mode: str) -> None:
+def _wait_figure(path: Path, reactive: list[int], dpgmm: list[int], mode: str, *,
+                 runs: int) -> None:  # fmt: skip
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    bins = [float(b) for b in np.linspace(0, max([*reactive, *dpgmm, 1.0]), 25)]
-    ax.hist([reactive, dpgmm], bins=bins, label=["reactive", "dpgmm"], density=True)
+    width = WAIT_BIN_S / 2.5
+    for offset, counts, label in ((-width / 2, reactive, "reactive"), (width / 2, dpgmm, "dpgmm")):
+        density = np.asarray(counts, float) / max(sum(counts), 1) / WAIT_BIN_S
+        centres = (np.arange(len(counts)) + 0.5) * WAIT_BIN_S
+        ax.bar(centres + offset, density, width=width, label=label)
     ax.set_xlabel("wait of customers served on time (s)")
     ax.set_ylabel("density")
-    ax.set_title(f"paper Fig. 7(c), {mode} travel times")
+    ax.set_title(f"paper Fig. 7(c), {mode} travel times ({runs} runs)")
     ax.legend()
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
