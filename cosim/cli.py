@@ -274,12 +274,14 @@ def _sweep(args: argparse.Namespace) -> int:
     print(f"{len(sweep.runs)} runs ({', '.join(sweep.varied) or 'nothing'} varied) into {out}",
           file=sys.stderr)  # fmt: skip
     rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
-                     reuse=args.reuse)  # fmt: skip
-    failed = [r for r in rows if r["status"] != "complete"]
+                     reuse=args.reuse, groups=args.group)  # fmt: skip
+    failed = [r for r in rows if r["status"] != "complete"
+              and (not args.group or r["group"] in args.group)]  # fmt: skip
     for r in failed[:5]:
         print(f"  {r['run_id']}: {r['status']}: {r.get('error') or '-'}", file=sys.stderr)
     write_sweep_figures([{k: str(v) for k, v in r.items()} for r in rows], varied_keys(out), out)
-    print(f"{len(rows) - len(failed)} of {len(rows)} runs complete; wrote {out}/{SWEEP_CSV}, "
+    complete = sum(r["status"] == "complete" for r in rows)
+    print(f"{complete} of {len(rows)} runs complete; wrote {out}/{SWEEP_CSV}, "
           "sweep.png, figures/")  # fmt: skip
     return 0 if not failed else 1
 
@@ -372,6 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output folder (default results/sweeps/<name>)")
     p.add_argument("--reuse", action="append", default=[], metavar="SWEEP_DIR",
                    help="take runs another sweep's folder holds complete; repeatable")  # fmt: skip
+    p.add_argument("--group", action="append", default=[], metavar="NAME",
+                   help="run only this group's runs (the others' rows stand); "
+                   "repeatable")  # fmt: skip
     p.set_defaults(func=_sweep)
     return parser
 

@@ -296,11 +296,19 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 def run_sweep(
     sweep: Sweep, out_dir: str | Path, *, scheduler: str | None = None,
     workers: int | None = None, progress: bool = True, reuse: Sequence[str | Path] = (),
+    groups: Sequence[str] = (),
 ) -> list[dict[str, Any]]:  # fmt: skip
     """Run what is not complete yet; the rows of `sweep.csv`, in the sweep's order. A run
     complete in one of the sweep folders `reuse` is taken from there (its row names the
-    folder in `reused_from`) rather than run again."""
+    folder in `reused_from`) rather than run again. With `groups`, only those groups'
+    runs are run (the others' rows stand as they are)."""
     from tqdm import tqdm
+
+    known = list(dict.fromkeys(run.group for run in sweep.runs))
+    for name in groups:
+        if name not in known:
+            raise ConfigError(f"--group {name}: {sweep.path} has no such group "
+                              f"(its groups: {', '.join(known)})")  # fmt: skip
 
     others = []
     for folder in map(Path, reuse):
@@ -330,7 +338,8 @@ def run_sweep(
             rows[run.run_id] = found
         else:
             rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
-            todo.append(run)
+            if not groups or run.group in groups:
+                todo.append(run)
     _write_rows(out, sweep, rows)
     # A profile mode's reference run is a dynamic run of the same setting; where the
     # sweep has that run, its profile is taken from it rather than run again.

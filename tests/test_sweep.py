@@ -236,6 +236,17 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     assert again.returncode == 1
     assert (out / "runs" / rows[0]["run_id"] / "summary.json").stat().st_mtime_ns == stamp
     assert "2 of 3 runs complete" in again.stdout
+    # One group alone: the other's failed run is not retried, and does not fail this one.
+    bad_log = out / "logs" / f"{rows[2]['run_id']}.log"
+    log_stamp = bad_log.stat().st_mtime_ns
+    good_only = run_cli("sweep", "-c", path, "--out", out, "--group", "good", timeout=900)
+    assert good_only.returncode == 0, good_only.stderr
+    assert "2 of 3 runs complete" in good_only.stdout
+    assert bad_log.stat().st_mtime_ns == log_stamp
+    retried = run_cli("sweep", "-c", path, "--out", out, "--group", "bad", timeout=900)
+    assert retried.returncode == 1 and bad_log.stat().st_mtime_ns != log_stamp
+    nosuch = run_cli("sweep", "-c", path, "--out", out, "--group", "nosuch")
+    assert nosuch.returncode == 2 and "no such group (its groups: good, bad)" in nosuch.stderr
     (out / "sweep.png").unlink()
     report = run_cli("report", out)
     assert report.returncode == 0, report.stderr
