@@ -351,8 +351,9 @@ def run_sweep(
             _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
     if not todo:
         return _ordered(sweep, rows)
-    bar = tqdm(total=len(sweep.runs), initial=len(sweep.runs) - len(todo), unit="run",
-               desc="sweep", disable=not progress)  # fmt: skip
+    chosen = sum(not groups or run.group in groups for run in sweep.runs)
+    bar = tqdm(total=chosen, initial=chosen - len(todo), unit="run", desc="sweep",
+               disable=not progress)  # fmt: skip
     with _client(scheduler, workers) as client, bar:
         from dask.distributed import as_completed
 
