@@ -275,13 +275,16 @@ def _sweep(args: argparse.Namespace) -> int:
           file=sys.stderr)  # fmt: skip
     rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
                      reuse=args.reuse, groups=args.group)  # fmt: skip
-    failed = [r for r in rows if r["status"] != "complete"
-              and (not args.group or r["group"] in args.group)]  # fmt: skip
+    mine = {run.run_id for run in sweep.runs
+            if not args.group or any(g in args.group for g in run.groups)}  # fmt: skip
+    failed = [r for r in rows if r["status"] != "complete" and r["run_id"] in mine]
     for r in failed[:5]:
         print(f"  {r['run_id']}: {r['status']}: {r.get('error') or '-'}", file=sys.stderr)
     write_sweep_figures([{k: str(v) for k, v in r.items()} for r in rows], varied_keys(out), out)
     complete = sum(r["status"] == "complete" for r in rows)
-    print(f"{complete} of {len(rows)} runs complete; wrote {out}/{SWEEP_CSV}, "
+    of_groups = (f" ({', '.join(args.group)}: {len(mine) - len(failed)} of {len(mine)})"
+                 if args.group else "")  # fmt: skip
+    print(f"{complete} of {len(rows)} runs complete{of_groups}; wrote {out}/{SWEEP_CSV}, "
           "sweep.png, figures/")  # fmt: skip
     return 0 if not failed else 1
 

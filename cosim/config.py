@@ -73,10 +73,11 @@ class TrafficConfig:
     # background instead of the synthetic one; trips are routed once and cached. With
     # them, background_scale defaults to 1 (their own volume).
     route_files: tuple[str, ...] = ()
-    # SUMO's --routing-algorithm: its own routing of taxis (every dispatchTaxi, and all of
-    # the work of its built-in dispatchers). "astar" routed 1.35 times as fast as
-    # "dijkstra" on the default network, but breaks ties between equal routes otherwise,
-    # so ours keeps dijkstra for results comparable with earlier runs.
+    # SUMO's --routing-algorithm, for SUMO's own routing of taxis: in every dispatchTaxi
+    # of our policies, and all of the work of its built-in dispatchers. "astar" answered
+    # 3,000 random route queries on the default network 1.35 times as fast as "dijkstra",
+    # but may pick another of two equal routes; the default stays "dijkstra", which all
+    # runs made before this key existed used.
     routing_algorithm: str = "dijkstra"
 
 
@@ -149,7 +150,8 @@ class Config:
     def run_id(self) -> str:
         """A short hash of the canonical configuration: same scenario, same id."""
         data = self.to_dict()
-        # Keys added later hash as before while unused, so earlier results keep their ids.
+        # A key added later is left out of the hash while it holds the value runs had
+        # before it existed, so that earlier results keep their ids.
         for (section, key), unused in _UNHASHED_WHEN.items():
             if data[section].get(key) == unused:
                 del data[section][key]

@@ -25,10 +25,13 @@ id (the hash of the effective configuration): a re-run skips the complete
 ones and an interrupted sweep resumes. `sweep.csv` is rewritten as each run
 ends: one row per run with its group, varied keys, seeds, status, error and
 every summary key. A failing run is a row with its error; the others go on.
+`--group NAME` runs only the runs of the groups named (and the reference runs
+they wait for); the other rows stand as the last sweep left them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -61,6 +64,11 @@ class SweepRun:
     varied: dict[str, Any]  # the varied keys and seeds of this run, "section.key" -> value
     config: Config
     replicate: int = 0  # which of its group's seed sets it runs
+    also_in: tuple[str, ...] = ()  # the other groups that asked for this run
+
+    @property
+    def groups(self) -> tuple[str, ...]:
+        return (self.group, *self.also_in)
 
 
 @dataclass(frozen=True)
@@ -99,7 +107,7 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ConfigError(f"{path}: 'group' must be an array of tables ([[group]])")
     runs: list[SweepRun] = []
     varied: list[str] = []
-    seen: set[str] = set()
+    seen: dict[str, int] = {}  # run id -> its index in runs
     for k, group in enumerate(groups):
         unknown = sorted(set(group) - _GROUP_KEYS)
         where = str(path) if implicit else f"{path} [[group]] {k + 1}"
@@ -131,8 +139,12 @@ def load_sweep(path: str | Path) -> Sweep:
                                          settings_from=path)  # fmt: skip
                     run_id = config.run_id()
                     if run_id in seen:  # two groups asked for one run: it runs once
+                        first = runs[seen[run_id]]
+                        if name not in first.groups:
+                            runs[seen[run_id]] = dataclasses.replace(
+                                first, also_in=(*first.also_in, name))
                         continue
-                    seen.add(run_id)
+                    seen[run_id] = len(runs)
                     runs.append(SweepRun(run_id, name, values, config, replicate))
     for key in SEED_KEYS:
         if any(key in r.varied for r in runs):
@@ -244,15 +256,16 @@ def run_dir_of(sweep_dir: str | Path, row: Mapping[str, Any]) -> Path:
     return Path(row.get("reused_from") or sweep_dir) / "runs" / str(row["run_id"])
 
 
-def _recorded_rows(path: Path, sweep: Sweep) -> dict[str, dict[str, Any]]:
-    """The complete rows of an earlier `sweep.csv` in the same place, by run id,
+def _recorded_rows(path: Path, sweep: Sweep, *, complete_only: bool = True
+                   ) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """The (complete) rows of an earlier `sweep.csv` in the same place, by run id,
     without the columns the sweep writes from the configuration."""
     if not path.is_file():
         return {}
     drop = {"run_id", "group", *sweep.varied}
     return {row["run_id"]: {k: v for k, v in row.items() if k not in drop and v != ""}
             for row in read_sweep_csv(path)
-            if row.get("status") == "complete" and row.get("run_id")}  # fmt: skip
+            if row.get("run_id") and (row.get("status") == "complete" or not complete_only)}
 
 
 def _summary(run_dir: Path) -> dict[str, Any]:
@@ -304,7 +317,9 @@ def run_sweep(
     runs are run (the others' rows stand as they are)."""
     from tqdm import tqdm
 
-    known = list(dict.fromkeys(run.group for run in sweep.runs))
+    if isinstance(groups, str):
+        raise TypeError("groups: a sequence of group names, not one string")
+    known = list(dict.fromkeys(g for run in sweep.runs for g in run.groups))
     for name in groups:
         if name not in known:
             raise ConfigError(f"--group {name}: {sweep.path} has no such group "
@@ -325,6 +340,11 @@ def run_sweep(
     rows: dict[str, dict[str, Any]] = {}
     todo: list[SweepRun] = []
     recorded = _recorded_rows(out / SWEEP_CSV, sweep)
+    earlier = _recorded_rows(out / SWEEP_CSV, sweep, complete_only=False) if groups else {}
+
+    def chosen(run: SweepRun) -> bool:
+        return not groups or any(g in groups for g in run.groups)
+
     for run in sweep.runs:
         summary = _summary(out / "runs" / run.run_id)
         if summary.get("status") == "complete":
@@ -336,10 +356,21 @@ def run_sweep(
             rows[run.run_id] = recorded[run.run_id]
         elif (found := _reused(run.run_id, others)) is not None:
             rows[run.run_id] = found
+        elif not chosen(run) and run.run_id in earlier:
+            rows[run.run_id] = earlier[run.run_id]  # failed, say: it stands as it was
         else:
             rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
-            if not groups or run.group in groups:
+            if chosen(run):
                 todo.append(run)
+    # A run of the chosen groups waits for its reference run where the sweep has it,
+    # whichever group that run is in, rather than make one of its own beside it.
+    by_run_id = {run.run_id: run for run in sweep.runs}
+    queued = {run.run_id for run in todo}
+    for ref in _references(todo):
+        if ref in by_run_id and ref not in queued and rows[ref]["status"] != "complete":
+            rows[ref] = {"status": "pending", "exit_status": "", "error": ""}
+            todo.append(by_run_id[ref])
+            queued.add(ref)
     _write_rows(out, sweep, rows)
     # A profile mode's reference run is a dynamic run of the same setting; where the
     # sweep has that run, its profile is taken from it rather than run again.
@@ -351,8 +382,8 @@ def run_sweep(
             _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
     if not todo:
         return _ordered(sweep, rows)
-    chosen = sum(not groups or run.group in groups for run in sweep.runs)
-    bar = tqdm(total=chosen, initial=chosen - len(todo), unit="run", desc="sweep",
+    total = len({run.run_id for run in sweep.runs if chosen(run)} | queued)
+    bar = tqdm(total=total, initial=total - len(todo), unit="run", desc="sweep",
                disable=not progress)  # fmt: skip
     with _client(scheduler, workers) as client, bar:
         from dask.distributed import as_completed

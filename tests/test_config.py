@@ -44,18 +44,19 @@ def test_dump_round_trip(tmp_path: Path) -> None:
 
 
 def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
-    """A key that did not exist when a run was made hashes as before while it holds
-    its default: the committed study's complete rows keep their ids."""
-    from cosim.sweep import load_sweep, read_sweep_csv
-
-    root = Path(__file__).resolve().parents[1] / "results" / "reference" / "congestion"
-    ids = {run.run_id for run in load_sweep(root / "sweep.toml").runs}
-    complete = [r["run_id"] for r in read_sweep_csv(root / "sweep.csv")
-                if r["status"] == "complete" and not r.get("reused_from")]  # fmt: skip
-    assert len(complete) > 20
-    assert set(complete) <= ids
-    astar = load_config(None, ["traffic.routing_algorithm=astar"])
-    assert astar.run_id() != load_config(None, []).run_id()
+    """A key added later hashes as before while it holds the value runs had before it
+    existed: these ids are those of congestion-study rows committed before
+    traffic.routing_algorithm was added (results/reference/congestion/sweep.csv)."""
+    committed = {
+        "27bc9c450719": ["traffic.background_scale=0.0", "dispatch.policy=reactive",
+                         "dispatch.travel_times=dynamic", "sim.seed=0", "demand.seed=0"],
+        "afb25f379f0c": ["traffic.background_scale=0.0", "dispatch.policy=reactive",
+                         "dispatch.travel_times=static", "sim.seed=0", "demand.seed=0"],
+    }  # fmt: skip
+    for run_id, sets in committed.items():
+        assert load_config(None, sets).run_id() == run_id
+        astar = load_config(None, [*sets, "traffic.routing_algorithm=astar"])
+        assert astar.run_id() != run_id
 
 
 @pytest.mark.parametrize(

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -14,7 +15,7 @@ from cosim.config import dumps, load_config
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "reproduce_paper.py"
 
 
-def _tool():
+def _tool() -> ModuleType:
     spec = importlib.util.spec_from_file_location("reproduce_paper", TOOL)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -40,6 +41,11 @@ def test_on_time_waits_are_counted_and_kept_for_when_the_folders_are_gone(
     rows: list[tuple[str, float | str, float | str]] = [
         ("served", float(w), float(d)) for w, d in zip(waits, delays, strict=True)
     ]
+    # On the limits and on a bin's edge: max_wait_s = 100 and max_delay_s = 240 count.
+    edges = [(100.0, 240.0), (5.0, 0.0), (100.01, 0.0), (50.0, 240.01)]
+    waits = np.append(waits, [w for w, _ in edges])
+    delays = np.append(delays, [d for _, d in edges])
+    rows += [("served", w, d) for w, d in edges]
     rows += [("rejected", "", ""), ("unfinished", "", "")]
     _run(tmp_path / "runs" / "a", rows)
     _run(tmp_path / "runs" / "b", rows[:50])
@@ -57,4 +63,9 @@ def test_on_time_waits_are_counted_and_kept_for_when_the_folders_are_gone(
             f.unlink()
     again, held_again = tool._ontime_wait_counts(tmp_path, sweep_rows)
     assert (again, held_again) == (counts, 2)
-    assert set(json.loads((tmp_path / "ontime_waits.json").read_text())) == {"a", "b"}
+    kept = json.loads((tmp_path / "ontime_waits.json").read_text())
+    assert kept["bin_s"] == tool.WAIT_BIN_S and set(kept["runs"]) == {"a", "b"}
+    # Counts kept with other bins are not read as these.
+    kept["bin_s"] = 2 * tool.WAIT_BIN_S
+    (tmp_path / "ontime_waits.json").write_text(json.dumps(kept))
+    assert tool._ontime_wait_counts(tmp_path, sweep_rows) == ([], 0)

@@ -88,6 +88,28 @@ product = { "fleet.size" = [10, 20] }
 product = { "fleet.size" = [20, 30] }
 """))
     assert [r.config.fleet.size for r in sweep.runs] == [10, 20, 30]
+    assert [r.groups for r in sweep.runs] == [("group1",), ("group1", "group2"), ("group2",)]
+
+
+def test_a_group_of_shared_runs_only_is_still_a_group(tmp_path: Path) -> None:
+    """--group names groups as the file does, though every run of one was asked for
+    first by another; an unknown name fails before anything runs."""
+    from cosim.sweep import run_sweep
+
+    sweep = load_sweep(_write(tmp_path / "s.toml", """
+[[group]]
+name = "a"
+product = { "fleet.size" = [10, 20] }
+[[group]]
+name = "b"
+product = { "fleet.size" = [20] }
+"""))
+    assert [r.group for r in sweep.runs] == ["a", "a"]
+    with pytest.raises(ConfigError, match=r"no such group \(its groups: a, b\)"):
+        run_sweep(sweep, tmp_path / "out", groups=["c"], progress=False)
+    with pytest.raises(TypeError):
+        run_sweep(sweep, tmp_path / "out", groups="b", progress=False)
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize(("text", "fragments"), [
@@ -241,8 +263,11 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     log_stamp = bad_log.stat().st_mtime_ns
     good_only = run_cli("sweep", "-c", path, "--out", out, "--group", "good", timeout=900)
     assert good_only.returncode == 0, good_only.stderr
-    assert "2 of 3 runs complete" in good_only.stdout
+    assert "2 of 3 runs complete (good: 2 of 2)" in good_only.stdout
     assert bad_log.stat().st_mtime_ns == log_stamp
+    with open(out / "sweep.csv", newline="") as stream:
+        kept_bad = list(csv.DictReader(stream))[2]
+    assert (kept_bad["status"], kept_bad["error"]) == ("failed", bad["error"])
     retried = run_cli("sweep", "-c", path, "--out", out, "--group", "bad", timeout=900)
     assert retried.returncode == 1 and bad_log.stat().st_mtime_ns != log_stamp
     nosuch = run_cli("sweep", "-c", path, "--out", out, "--group", "nosuch")

@@ -168,7 +168,9 @@ def _ontime_wait_counts(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[li
     both limits, summed over `rows`, and how many runs it holds. A run's counts are
     kept in `ontime_waits.json` beside the sweep, for when its folder is gone."""
     cache = sweep_dir / "ontime_waits.json"
-    stored: dict[str, list[int]] = json.loads(cache.read_text()) if cache.is_file() else {}
+    kept = json.loads(cache.read_text()) if cache.is_file() else {}
+    # Counts made with other bins are of no use here: they are made again, or dropped.
+    stored: dict[str, list[int]] = kept.get("runs", {}) if kept.get("bin_s") == WAIT_BIN_S else {}
     total: list[int] = []
     held = 0
     for r in rows:
@@ -190,7 +192,8 @@ def _ontime_wait_counts(sweep_dir: Path, rows: list[dict[str, Any]]) -> tuple[li
         total += [0] * (len(counts) - len(total))
         for i, c in enumerate(counts):
             total[i] += c
-    write_text_atomic(cache, json.dumps(stored, sort_keys=True) + "\n")
+    write_text_atomic(cache, json.dumps({"bin_s": WAIT_BIN_S, "runs": stored},
+                                        sort_keys=True) + "\n")  # fmt: skip
     return total, held
 
 

@@ -250,8 +250,9 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     ]  # fmt: skip
     if not lines:
         return
-    # Level 1, not gzip's default 9: on one run's 11.8 MB of traversals (0.24) level 9
-    # took 29 s and level 1 took 1.1 s (a busy machine), for a file 40% larger.
+    # Level 1, not gzip's default 9: on one run's traversals at background_scale 0.24
+    # (11.8 MB of CSV) level 9 took 29 s and level 1 took 1.1 s on a busy machine, for
+    # a file 40% larger (3.6 MB against 2.6 MB).
     with gzip.open(path, "at", compresslevel=1, encoding="utf-8", newline="") as stream:
         stream.write("\n".join(lines) + "\n")
 
