@@ -80,6 +80,28 @@ def test_the_readmes_sweep_file_reads(tmp_path: Path) -> None:
     assert greedy[0].config.fleet.size == 50  # zip = {} replaced the zip above
 
 
+def test_the_congestion_study_covers_what_it_compares() -> None:
+    """studies/congestion.toml: every mode of both policies at five levels over five
+    seeds, and greedyShared at three levels beside ours on its own request window."""
+    from cosim.config import _CHOICES
+
+    root = Path(__file__).resolve().parents[1]
+    sweep = load_sweep(root / "studies" / "congestion.toml")
+    ours = [r for r in sweep.runs if r.group == "ours"]
+    cells = {(r.config.traffic.background_scale, r.config.dispatch.policy,
+              r.config.dispatch.travel_times) for r in ours}  # fmt: skip
+    modes = _CHOICES["dispatch", "travel_times"]
+    assert len(cells) == 5 * 2 * len(modes) and len(ours) == 5 * len(cells)
+    peer = [r for r in sweep.runs if r.group == "greedyShared"]
+    levels = {r.config.traffic.background_scale for r in peer}
+    assert len(levels) >= 3 and all(r.config.dispatch.policy == "sumo:greedyShared"
+                                    for r in peer)  # fmt: skip
+    short = [r for r in sweep.runs if r.group == "ours_short"]
+    assert {r.config.traffic.background_scale for r in short} == levels
+    assert {r.config.sim.duration_s for r in short} == {r.config.sim.duration_s for r in peer}
+    assert len({r.config.sim.seed for r in short}) >= 5
+
+
 def test_a_run_asked_for_twice_runs_once(tmp_path: Path) -> None:
     sweep = load_sweep(_write(tmp_path / "s.toml", """
 [[group]]
