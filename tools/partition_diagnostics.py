@@ -1,0 +1,177 @@
+"""Why the DPGMM's regions lose to EM-GMM in the same MDS space; one JSON line, a figure.
+
+On the scenario's network (the default one unless --set network.path=...), with
+the MDS embedding and trip ends `cosim partition` uses (both cached), this fits
+DPGMM chains at --chains seeds and, for each chain, scores (the paper's
+in-cluster mean travel time to the region centre, the per-cluster std, and the
+ARI against the locations the trip ends were drawn from, diffuse ends left out):
+
+- `predictive`: regions as `cosim partition` makes them (each link to the
+  component of highest posterior predictive, components under
+  `partition.min_region_points` trip ends left out);
+- `labels`: the sampler's own last labels of the trip ends, no link rule;
+- `polished`: EM-GMM started from the chain's components at its K;
+- `located`: a chain fitted on the located trip ends only (no diffuse ends);
+- the baselines at the chain's K: k-means on coordinates, EM-GMM in MDS space.
+
+It writes OUT/diagnostics.json and OUT/dpgmm_trace.png (K and the log joint
+density against the sweep, one line per chain).
+
+Usage: python tools/partition_diagnostics.py [--chains 4] [--set KEY=VALUE ...]
+       [--out results/partition_diagnostics]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _score_labels(travel: Any, point_links: NDArray[np.int64], labels: NDArray[np.int64],
+                  embedding: NDArray[np.float64], means: NDArray[np.float64]
+                  ) -> tuple[float, float]:  # fmt: skip
+    """The paper's score for trip ends grouped by `labels` (no rule for other links):
+    each group's centre is its own trip-end link nearest its mean."""
+    groups = np.unique(labels)
+    centres = []
+    for k in groups:
+        own = np.unique(point_links[labels == k])
+        d2 = ((embedding[own] - means[k]) ** 2).sum(axis=1)
+        centres.append(own[np.argmin(d2)])
+    to_centre = travel.to_links(np.asarray(centres, np.int64))
+    row = np.searchsorted(groups, labels)
+    tt = to_centre[row, point_links]
+    per_group = np.array([tt[row == i].mean() for i in range(groups.size)])
+    return float(tt.mean()), float(per_group.std())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--chains", type=int, default=4)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "partition_diagnostics")
+    args = parser.parse_args()
+
+    from sklearn.metrics import adjusted_rand_score
+    from sklearn.mixture import GaussianMixture
+
+    from cosim._io import atomic_path, ensure_output_dir, file_digest, write_text_atomic
+    from cosim.config import load_config
+    from cosim.demand.build import load_network, network_file
+    from cosim.demand.synthetic import DIFFUSE
+    from cosim.errors import CosimError
+    from cosim.partition.baselines import fit_baseline
+    from cosim.partition.dpgmm import DPGMM
+    from cosim.partition.evaluate import centre_links, score_partition
+    from cosim.partition.pipeline import _distances, _embedding, _regions, _trip_ends
+    from cosim.paths import TravelTimeOracle
+    from cosim.traffic.background import cache_dir
+
+    try:
+        config = load_config(None, args.set)
+        net_path = network_file(config)
+        graph = load_network(net_path)
+        part = config.partition
+        cache = cache_dir() / "partition"
+        net_key = file_digest(net_path)
+        embedding = _embedding(_distances(graph, net_path, net_key, cache), net_key, cache, part)
+        point_links, truth = _trip_ends(config, graph)
+    except CosimError as exc:
+        print(f"partition_diagnostics: error: {exc}", file=sys.stderr)
+        return 2
+    travel = TravelTimeOracle(graph)
+    located = truth != DIFFUSE
+    points = embedding[point_links]
+
+    def ari(point_regions: NDArray[np.int64]) -> float:
+        return float(adjusted_rand_score(truth[located], point_regions[located]))
+
+    def scored(link_region: NDArray[np.int64], centres: NDArray[np.int64]) -> dict[str, Any]:
+        s = score_partition(travel, point_links, link_region, centres)
+        return {"k": int(np.unique(link_region).size), "tt_s": s.mean_tt_to_center_s,
+                "std_s": s.std_cluster_tt_s, "ari": ari(link_region[point_links])}  # fmt: skip
+
+    def fit(x: NDArray[np.float64], seed: int) -> tuple[DPGMM, float]:
+        t = time.perf_counter()
+        model = DPGMM(alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps,
+                      random_state=seed).fit(x)  # fmt: skip
+        return model, time.perf_counter() - t
+
+    chains = []
+    for i in range(args.chains):
+        seed = part.seed + i
+        model, fit_s = fit(points, seed)
+        link_region, used = _regions(model, embedding, part.min_region_points)
+        k = int(used.size)
+        row: dict[str, Any] = {"seed": seed, "fit_s": round(fit_s, 1),
+                               "components": model.n_clusters_, "trace": model.trace_}  # fmt: skip
+        row["predictive"] = scored(link_region, centre_links(embedding, model.means_[used],
+                                                             link_region))  # fmt: skip
+        tt, std = _score_labels(travel, point_links, model.labels_, embedding, model.means_)
+        row["labels"] = {"k": model.n_clusters_, "tt_s": tt, "std_s": std,
+                         "ari": ari(model.labels_)}  # fmt: skip
+        big = np.flatnonzero(model.counts_ >= part.min_region_points)
+        weights = model.weights_[big] / model.weights_[big].sum()
+        gmm = GaussianMixture(big.size, covariance_type="full", weights_init=weights,
+                              means_init=model.means_[big],
+                              precisions_init=np.linalg.inv(model.covariances_[big]),
+                              random_state=seed).fit(points)  # fmt: skip
+        polished = gmm.predict(embedding)
+        row["polished"] = scored(polished, centre_links(embedding, gmm.means_, polished))
+        for method, coords in (("kmeans", graph.midpoints_m), ("gmm", embedding)):
+            base = fit_baseline(method, coords[point_links], coords, k, random_state=seed)
+            ok = base.status == "ok"
+            row[f"{method}_at_k"] = (scored(base.link_region, base.centres) if ok
+                                     else {"status": base.status})  # fmt: skip
+        only, _ = fit(points[located], seed)
+        only_region, only_used = _regions(only, embedding, part.min_region_points)
+        row["located"] = scored(only_region, centre_links(embedding, only.means_[only_used],
+                                                          only_region))  # fmt: skip
+        chains.append(row)
+        print(f"chain {i}: K {k} ({model.n_clusters_} components), "
+              f"tt {row['predictive']['tt_s']:.1f} s against k-means "
+              f"{row['kmeans_at_k'].get('tt_s', float('nan')):.1f} s", file=sys.stderr)
+
+    out = ensure_output_dir(args.out)
+    import matplotlib.pyplot as plt
+
+    fig, (ax_k, ax_lj) = plt.subplots(1, 2, figsize=(10, 4))
+    for row in chains:
+        sweeps = [t["sweep"] for t in row["trace"]]
+        ax_k.plot(sweeps, [t["K"] for t in row["trace"]], label=f"seed {row['seed']}")
+        ax_lj.plot(sweeps, [t["log_joint"] for t in row["trace"]])
+    ax_k.set_xlabel("sweep")
+    ax_k.set_ylabel("components K")
+    ax_k.legend()
+    ax_lj.set_xlabel("sweep")
+    ax_lj.set_ylabel("log joint density")
+    fig.tight_layout()
+    with atomic_path(out / "dpgmm_trace.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+    write_text_atomic(out / "diagnostics.json", json.dumps(
+        {"network": str(net_path), "points": int(point_links.size),
+         "located_share": float(located.mean()), "chains": chains}, indent=1) + "\n")  # fmt: skip
+    ks = [row["predictive"]["k"] for row in chains]
+    summary = {"bench": "partition_diagnostics", "network": net_path.name, "chains": len(chains),
+               "k": ks, "components": [row["components"] for row in chains]}  # fmt: skip
+    for variant in ("predictive", "labels", "polished", "located", "kmeans_at_k", "gmm_at_k"):
+        values = [row[variant].get("tt_s") for row in chains]
+        summary[f"tt_s_{variant}"] = [round(v, 1) if v is not None else None for v in values]
+        summary[f"ari_{variant}"] = [round(row[variant]["ari"], 3) if "ari" in row[variant]
+                                     else None for row in chains]  # fmt: skip
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
