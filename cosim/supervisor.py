@@ -45,7 +45,25 @@ class RunOutcome:
     message: str  # one line: how the run ended
 
 
-def _child(config: Config, out: str, progress: bool, sumo_options: list[str], conn: Any) -> None:
+def _stop_with(parent: int, signum: int) -> None:
+    """Have `signum` sent to this process when its parent dies (Linux): a `cosim run`
+    killed outright must not leave SUMO running on, its outputs unwritten, beside the
+    run a resumed sweep starts in the same folder."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signum)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # it died before the request was made
+        os.kill(os.getpid(), signum)
+
+
+def _child(config: Config, out: str, progress: bool, sumo_options: list[str], conn: Any,
+           parent: int) -> None:  # fmt: skip
     """The supervised process: the epoch loop with libsumo."""
     stopping = {"signal": 0}
 
@@ -54,6 +72,7 @@ def _child(config: Config, out: str, progress: bool, sumo_options: list[str], co
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    _stop_with(parent, signal.SIGTERM)
     # tqdm's default lock is a multiprocessing semaphore; a child killed while holding one
     # makes Python's resource tracker warn at exit. A thread lock serves one process.
     from tqdm import tqdm
@@ -106,7 +125,8 @@ def run_supervised(
     ctx = mp.get_context("spawn")
     receive, send = ctx.Pipe(duplex=False)
     child = ctx.Process(target=_child, name="cosim-sumo",
-                        args=(config, str(out), progress, list(sumo_options), send))  # fmt: skip
+                        args=(config, str(out), progress, list(sumo_options), send,
+                              os.getpid()))  # fmt: skip
     received: dict[str, int] = {"signal": 0}
 
     def forward(signum: int, _frame: FrameType | None) -> None:

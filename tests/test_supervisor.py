@@ -96,3 +96,24 @@ def test_an_interrupted_run_stops_sumo_and_says_so(
     events = (out / "events.jsonl").read_text().splitlines()
     assert json.loads(events[-1])["phase"] == "close"  # the child closed SUMO itself
     assert (out / "sumo" / "tripinfo.xml").read_text().rstrip().endswith("</tripinfos>")
+
+
+def test_the_sumo_child_stops_when_its_parent_is_killed(small_town: Path, tmp_path: Path) -> None:
+    """A `cosim run` killed outright (SIGKILL, nothing forwarded) leaves no SUMO running."""
+    out = tmp_path / "run"
+    proc = start_run(small_town, out)
+    wait_for_epochs(out, proc)
+    child = sumo_child(proc.pid)
+    proc.kill()
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + 60
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        stat = Path(f"/proc/{child}/stat").read_text() if Path(f"/proc/{child}").exists() else ""
+        if stat.split(") ")[-1].startswith("Z"):  # a zombie has stopped; it awaits its reaper
+            break
+        time.sleep(0.2)
+    gone = not Path(f"/proc/{child}").exists() or \
+        Path(f"/proc/{child}/stat").read_text().split(") ")[-1].startswith("Z")
+    assert gone, "the SUMO child ran on after its parent was killed"
+    events = (out / "events.jsonl").read_text().splitlines()
+    assert json.loads(events[-1])["phase"] == "close"  # it stopped SUMO cleanly
