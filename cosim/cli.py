@@ -275,8 +275,7 @@ def _sweep(args: argparse.Namespace) -> int:
           file=sys.stderr)  # fmt: skip
     rows = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
                      reuse=args.reuse, groups=args.group)  # fmt: skip
-    mine = {run.run_id for run in sweep.runs
-            if not args.group or any(g in args.group for g in run.groups)}  # fmt: skip
+    mine = {run.run_id for run in sweep.runs if run.in_groups(args.group)}
     failed = [r for r in rows if r["status"] != "complete" and r["run_id"] in mine]
     for r in failed[:5]:
         print(f"  {r['run_id']}: {r['status']}: {r.get('error') or '-'}", file=sys.stderr)

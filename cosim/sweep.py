@@ -70,6 +70,10 @@ class SweepRun:
     def groups(self) -> tuple[str, ...]:
         return (self.group, *self.also_in)
 
+    def in_groups(self, names: Sequence[str]) -> bool:
+        """Whether one of the groups `names` asked for this run (all do when empty)."""
+        return not names or any(g in names for g in self.groups)
+
 
 @dataclass(frozen=True)
 class Sweep:
@@ -342,9 +346,6 @@ def run_sweep(
     recorded = _recorded_rows(out / SWEEP_CSV, sweep)
     earlier = _recorded_rows(out / SWEEP_CSV, sweep, complete_only=False) if groups else {}
 
-    def chosen(run: SweepRun) -> bool:
-        return not groups or any(g in groups for g in run.groups)
-
     for run in sweep.runs:
         summary = _summary(out / "runs" / run.run_id)
         if summary.get("status") == "complete":
@@ -356,11 +357,11 @@ def run_sweep(
             rows[run.run_id] = recorded[run.run_id]
         elif (found := _reused(run.run_id, others)) is not None:
             rows[run.run_id] = found
-        elif not chosen(run) and run.run_id in earlier:
+        elif not run.in_groups(groups) and run.run_id in earlier:
             rows[run.run_id] = earlier[run.run_id]  # failed, say: it stands as it was
         else:
             rows[run.run_id] = {"status": "pending", "exit_status": "", "error": ""}
-            if chosen(run):
+            if run.in_groups(groups):
                 todo.append(run)
     # A run of the chosen groups waits for its reference run where the sweep has it,
     # whichever group that run is in, rather than make one of its own beside it.
@@ -382,7 +383,7 @@ def run_sweep(
             _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
     if not todo:
         return _ordered(sweep, rows)
-    total = len({run.run_id for run in sweep.runs if chosen(run)} | queued)
+    total = len({run.run_id for run in sweep.runs if run.in_groups(groups)} | queued)
     bar = tqdm(total=total, initial=total - len(todo), unit="run", desc="sweep",
                disable=not progress)  # fmt: skip
     with _client(scheduler, workers) as client, bar:

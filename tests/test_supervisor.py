@@ -106,14 +106,17 @@ def test_the_sumo_child_stops_when_its_parent_is_killed(small_town: Path, tmp_pa
     child = sumo_child(proc.pid)
     proc.kill()
     proc.communicate(timeout=60)
+
+    def stopped() -> bool:  # gone, or a zombie awaiting its reaper
+        try:
+            return Path(f"/proc/{child}/stat").read_text().split(") ")[-1].startswith("Z")
+        except FileNotFoundError:
+            return True
+
     deadline = time.monotonic() + 60
-    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
-        stat = Path(f"/proc/{child}/stat").read_text() if Path(f"/proc/{child}").exists() else ""
-        if stat.split(") ")[-1].startswith("Z"):  # a zombie has stopped; it awaits its reaper
-            break
+    while not stopped() and time.monotonic() < deadline:
         time.sleep(0.2)
-    gone = not Path(f"/proc/{child}").exists() or \
-        Path(f"/proc/{child}/stat").read_text().split(") ")[-1].startswith("Z")
+    gone = stopped()
     assert gone, "the SUMO child ran on after its parent was killed"
     events = (out / "events.jsonl").read_text().splitlines()
     assert json.loads(events[-1])["phase"] == "close"  # it stopped SUMO cleanly
