@@ -147,3 +147,81 @@ def test_the_chain_settles_from_above_and_below() -> None:
 def test_degenerate_input(x: np.ndarray, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         DPGMM().fit(x)
+
+
+def test_the_concentration_step_draws_from_the_exact_posterior() -> None:
+    """Escobar-West against p(alpha | K, n) = Gamma(alpha) alpha^K G(alpha) / G(alpha + n),
+    normalized by quadrature."""
+    from scipy import integrate
+    from scipy.special import gammaln
+
+    from cosim.partition.dpgmm import escobar_west_alpha
+
+    k, n, shape, rate = 7, 200, 2.0, 1.0
+
+    def log_post(a: float) -> float:
+        return float((shape - 1 + k) * np.log(a) - rate * a + gammaln(a) - gammaln(a + n))
+
+    top = max(log_post(a) for a in np.linspace(0.05, 20, 400))
+    norm = integrate.quad(lambda a: np.exp(log_post(a) - top), 0, 60, limit=200)[0]
+    rng = np.random.default_rng(3)
+    alpha, draws = 1.0, []
+    for _ in range(20000):
+        alpha = escobar_west_alpha(alpha, k, n, shape=shape, rate=rate, rng=rng)
+        draws.append(alpha)
+    draws_arr = np.array(draws[500:])
+    mean = integrate.quad(lambda a: a * np.exp(log_post(a) - top), 0, 60, limit=200)[0] / norm
+    assert draws_arr.mean() == pytest.approx(mean, rel=0.03)
+    for q in (1.0, 1.5, 2.5):
+        cdf = integrate.quad(lambda a: np.exp(log_post(a) - top), 0, q, limit=200)[0] / norm
+        assert (draws_arr < q).mean() == pytest.approx(cdf, abs=0.02)
+
+
+def test_the_scale_density_is_the_sum_of_the_component_marginals() -> None:
+    """scale_log_density differs from a direct sum of log_marginal by a constant in s,
+    and its Metropolis chain settles on the grid-normalized density."""
+    from cosim.partition.dpgmm import component_scatters, sample_log_scale, scale_log_density
+
+    x, truth = _blobs(2)
+    d = x.shape[1]
+    nu0 = d + 4.0
+    base = np.cov(x, rowvar=False) * (nu0 - d - 1)
+    prior = NormalWishart(x.mean(axis=0), 0.05, nu0, base / 20)
+    scatters = component_scatters(x, truth, prior)
+
+    def direct(log_s: float) -> float:
+        at = NormalWishart(prior.mu0, prior.kappa0, nu0, np.exp(log_s) * base)
+        return sum(log_marginal(x[truth == k], at) for k in np.unique(truth))
+
+    grid = np.linspace(-7.0, 1.0, 161)
+    ours = np.array([scale_log_density(g, scatters, base, nu0) for g in grid])
+    reference = np.array([direct(g) for g in grid])
+    assert np.ptp(ours - reference) < 1e-6 * np.abs(reference).max()
+    weights = np.exp(ours - ours.max())
+    grid_mean = float((grid * weights).sum() / weights.sum())
+    rng = np.random.default_rng(4)
+    log_s, chain = -3.0, []
+    for _ in range(3000):
+        log_s = sample_log_scale(log_s, scatters, base, nu0, rng=rng, steps=5, step=0.2)
+        chain.append(log_s)
+    grid_sd = float(np.sqrt(((grid - grid_mean) ** 2 * weights).sum() / weights.sum()))
+    assert np.mean(chain[200:]) == pytest.approx(grid_mean, abs=max(0.2 * grid_sd, 0.01))
+
+
+def test_a_chain_that_learns_its_hyperparameters() -> None:
+    x, truth = _blobs()
+    fixed = DPGMM(n_init_clusters=20, n_sweeps=3, split_merge=20, random_state=0).fit(x)
+    assert set(fixed.trace_[0]) == {"sweep", "K", "log_joint"}
+    model = DPGMM(n_init_clusters=20, n_sweeps=12, split_merge=20, random_state=0,
+                  sample_alpha=True, sample_scale=True).fit(x)  # fmt: skip
+    assert adjusted_rand_score(truth, model.labels_) >= 0.9
+    alphas = [t["alpha"] for t in model.trace_]
+    shrinks = [t["cov_shrink"] for t in model.trace_]
+    assert len(set(alphas)) > 1 and len(set(shrinks)) > 1
+    assert all(a > 0 for a in alphas) and all(s > 0 for s in shrinks)
+    # The state stays consistent with the new prior: statistics recomputed from the points.
+    k = int(model.labels_[0])
+    members = x[model.labels_ == k]
+    assert model._component(k).log_marginal() == pytest.approx(
+        log_marginal(members, model.prior_), rel=1e-9
+    )

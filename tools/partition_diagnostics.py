@@ -14,11 +14,21 @@ ARI against the locations the trip ends were drawn from, diffuse ends left out):
 - `located`: a chain fitted on the located trip ends only (no diffuse ends);
 - the baselines at the chain's K: k-means on coordinates, EM-GMM in MDS space.
 
-It writes OUT/diagnostics.json and OUT/dpgmm_trace.png (K and the log joint
-density against the sweep, one line per chain).
+With --learn-hyper the chains also draw the concentration (Gamma(1, 1) prior)
+and the prior scale (log-uniform) after each sweep, so K is the one the
+posterior supports under those priors rather than the one `partition.alpha`
+and `partition.cov_shrink` impose; --sweeps sets the chain length.
 
-Usage: python tools/partition_diagnostics.py [--chains 4] [--set KEY=VALUE ...]
-       [--out results/partition_diagnostics]
+It also measures how thin each location's trip ends are in the MDS space: the
+share of their variance in the first 2 and 4 principal directions, and how
+many distinct links they sit on.
+
+It writes OUT/diagnostics.json and OUT/dpgmm_trace.png (K, the log joint
+density and, with --learn-hyper, the learned cov_shrink and alpha against the
+sweep, one line per chain).
+
+Usage: python tools/partition_diagnostics.py [--chains 4] [--sweeps N] [--learn-hyper]
+       [--no-located] [--set KEY=VALUE ...] [--out results/partition_diagnostics]
 """
 
 from __future__ import annotations
@@ -54,9 +64,33 @@ def _score_labels(travel: Any, point_links: NDArray[np.int64], labels: NDArray[n
     return float(tt.mean()), float(per_group.std())
 
 
+def _thinness(embedding: NDArray[np.float64], point_links: NDArray[np.int64],
+              names: NDArray[np.str_], located: NDArray[np.bool_]) -> dict[str, Any]:
+    """Per location: trip ends, distinct links, variance share of the first 2 and 4
+    principal directions of its trip ends in the MDS space; the same for all links."""
+    def shares(x: NDArray[np.float64]) -> list[float]:
+        ev = np.clip(np.linalg.eigvalsh(np.cov(x, rowvar=False))[::-1], 0.0, None)
+        return [round(float(ev[:m].sum() / ev.sum()), 3) for m in (2, 4)]
+
+    links = point_links[located]
+    out: dict[str, Any] = {"all_links": dict(zip(("top2", "top4"), shares(embedding),
+                                                 strict=True))}  # fmt: skip
+    for name in sorted(set(names.tolist())):
+        mine = links[names == name]
+        top2, top4 = shares(embedding[mine])
+        out[name] = {"trip_ends": int(mine.size), "links": int(np.unique(mine).size),
+                     "top2": top2, "top4": top4}  # fmt: skip
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--chains", type=int, default=4)
+    parser.add_argument("--sweeps", type=int, default=None, help="default partition.sweeps")
+    parser.add_argument("--learn-hyper", action="store_true",
+                        help="sample alpha and the prior scale with the labels")
+    parser.add_argument("--no-located", action="store_true",
+                        help="skip the chains fitted on located trip ends only")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "partition_diagnostics")
     args = parser.parse_args()
@@ -102,8 +136,12 @@ def main() -> int:
 
     def fit(x: NDArray[np.float64], seed: int) -> tuple[DPGMM, float]:
         t = time.perf_counter()
-        model = DPGMM(alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps,
-                      random_state=seed).fit(x)  # fmt: skip
+        model = DPGMM(alpha=part.alpha, cov_shrink=part.cov_shrink,
+                      n_sweeps=args.sweeps or part.sweeps, random_state=seed,
+                      sample_alpha=args.learn_hyper, sample_scale=args.learn_hyper).fit(x)
+        print(f"chain {seed}: " + ", ".join(f"{key} {value:.4g}"
+                                            for key, value in model.trace_[-1].items()),
+              file=sys.stderr)  # fmt: skip
         return model, time.perf_counter() - t
 
     chains = []
@@ -132,10 +170,11 @@ def main() -> int:
             ok = base.status == "ok"
             row[f"{method}_at_k"] = (scored(base.link_region, base.centres) if ok
                                      else {"status": base.status})  # fmt: skip
-        only, _ = fit(points[located], seed)
-        only_region, only_used = _regions(only, embedding, part.min_region_points)
-        row["located"] = scored(only_region, centre_links(embedding, only.means_[only_used],
-                                                          only_region))  # fmt: skip
+        if not args.no_located:
+            only, _ = fit(points[located], seed)
+            only_region, only_used = _regions(only, embedding, part.min_region_points)
+            row["located"] = scored(only_region, centre_links(embedding, only.means_[only_used],
+                                                              only_region))  # fmt: skip
         chains.append(row)
         print(f"chain {i}: K {k} ({model.n_clusters_} components), "
               f"tt {row['predictive']['tt_s']:.1f} s against k-means "
@@ -144,27 +183,38 @@ def main() -> int:
     out = ensure_output_dir(args.out)
     import matplotlib.pyplot as plt
 
-    fig, (ax_k, ax_lj) = plt.subplots(1, 2, figsize=(10, 4))
+    panels = ["K", "log_joint"] + (["cov_shrink", "alpha"] if args.learn_hyper else [])
+    labels = {"K": "components K", "log_joint": "log joint density",
+              "cov_shrink": "learned cov_shrink (log scale)", "alpha": "learned alpha"}  # fmt: skip
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
     for row in chains:
         sweeps = [t["sweep"] for t in row["trace"]]
-        ax_k.plot(sweeps, [t["K"] for t in row["trace"]], label=f"seed {row['seed']}")
-        ax_lj.plot(sweeps, [t["log_joint"] for t in row["trace"]])
-    ax_k.set_xlabel("sweep")
-    ax_k.set_ylabel("components K")
+        for ax, key in zip(axes, panels, strict=True):
+            ax.plot(sweeps, [t[key] for t in row["trace"]], label=f"seed {row['seed']}")
+    for ax, key in zip(axes, panels, strict=True):
+        ax.set_xlabel("sweep")
+        ax.set_ylabel(labels[key])
+    if args.learn_hyper:
+        axes[2].set_yscale("log")
+    ax_k = axes[0]
     ax_k.legend()
-    ax_lj.set_xlabel("sweep")
-    ax_lj.set_ylabel("log joint density")
     fig.tight_layout()
     with atomic_path(out / "dpgmm_trace.png") as tmp:
         fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
     write_text_atomic(out / "diagnostics.json", json.dumps(
         {"network": str(net_path), "points": int(point_links.size),
-         "located_share": float(located.mean()), "chains": chains}, indent=1) + "\n")  # fmt: skip
+         "located_share": float(located.mean()), "learn_hyper": args.learn_hyper,
+         "thinness": _thinness(embedding, point_links, truth[located], located),
+         "chains": chains}, indent=1) + "\n")  # fmt: skip
     ks = [row["predictive"]["k"] for row in chains]
     summary = {"bench": "partition_diagnostics", "network": net_path.name, "chains": len(chains),
                "k": ks, "components": [row["components"] for row in chains]}  # fmt: skip
-    for variant in ("predictive", "labels", "polished", "located", "kmeans_at_k", "gmm_at_k"):
+    if args.learn_hyper:
+        summary["cov_shrink_last"] = [round(row["trace"][-1]["cov_shrink"], 1) for row in chains]
+        summary["alpha_last"] = [round(row["trace"][-1]["alpha"], 2) for row in chains]
+    variants = ["predictive", "labels", "polished", "kmeans_at_k", "gmm_at_k"]
+    for variant in variants + ([] if args.no_located else ["located"]):
         values = [row[variant].get("tt_s") for row in chains]
         summary[f"tt_s_{variant}"] = [round(v, 1) if v is not None else None for v in values]
         summary[f"ari_{variant}"] = [round(row[variant]["ari"], 3) if "ari" in row[variant]

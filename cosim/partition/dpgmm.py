@@ -20,6 +20,12 @@ do not each get a component of their own), and psi0 chosen so that the prior
 mean of a component covariance is the data covariance divided by
 `cov_shrink` (default 20: a component is expected to span about a fifth of the
 data in each direction; smaller values give fewer, broader regions).
+
+Optionally the sampler also learns two of them after each sweep:
+`sample_alpha` draws the concentration under a Gamma(shape, rate) prior by
+Escobar and West's (1995) auxiliary-variable step, and `sample_scale` draws
+the prior scale s (psi0 = s (nu0 - d - 1) cov, so s = 1 / cov_shrink) under a
+log-uniform prior by random-walk Metropolis on log s, with the labels fixed.
 """
 
 from __future__ import annotations
@@ -326,6 +332,57 @@ def default_prior(x: Array, *, kappa0: float | None = None, nu0: float | None = 
     )  # fmt: skip
 
 
+def escobar_west_alpha(alpha: float, k: int, n: int, *, shape: float, rate: float,
+                       rng: np.random.Generator) -> float:  # fmt: skip
+    """One draw of the concentration given K components over n points (Escobar and
+    West 1995, eq. 13-14), under a Gamma(shape, rate) prior; `alpha` is the last draw."""
+    eta = rng.beta(alpha + 1.0, n)
+    post_rate = rate - math.log(eta)
+    odds = (shape + k - 1.0) / (n * post_rate)
+    extra = 1.0 if rng.random() * (1.0 + odds) < odds else 0.0
+    return float(rng.gamma(shape + k - 1.0 + extra, 1.0 / post_rate))
+
+
+def scale_log_density(log_s: float, scatters: list[tuple[int, Array]], base: Array,
+                      nu0: float) -> float:  # fmt: skip
+    """log p(labels' data | psi0 = s base) up to terms free of s, under a flat prior on
+    log s. `scatters` holds each component's (n, psi_n - psi0), which s does not change."""
+    s = math.exp(log_s)
+    psi0 = s * base
+    logdet0 = float(np.linalg.slogdet(psi0)[1])
+    total = 0.0
+    for n, extra in scatters:
+        total += 0.5 * nu0 * logdet0 - 0.5 * (nu0 + n) * float(np.linalg.slogdet(psi0 + extra)[1])
+    return total
+
+
+def component_scatters(x: Array, labels: NDArray[np.int64], prior: NormalWishart
+                       ) -> list[tuple[int, Array]]:  # fmt: skip
+    """Each component's (n, psi_n - psi0): its scatter plus the pull of its mean to mu0."""
+    out = []
+    for k in np.unique(labels):
+        pts = x[labels == k]
+        n = pts.shape[0]
+        centred = pts - pts.mean(axis=0)
+        dm = pts.mean(axis=0) - prior.mu0
+        shift = prior.kappa0 * n / (prior.kappa0 + n) * np.outer(dm, dm)
+        out.append((n, centred.T @ centred + shift))
+    return out
+
+
+def sample_log_scale(log_s: float, scatters: list[tuple[int, Array]], base: Array, nu0: float,
+                     *, rng: np.random.Generator, steps: int = 20, step: float = 0.05
+                     ) -> float:  # fmt: skip
+    """Random-walk Metropolis on log s for `steps` proposals; the last state."""
+    current = scale_log_density(log_s, scatters, base, nu0)
+    for _ in range(steps):
+        proposal = log_s + step * rng.standard_normal()
+        value = scale_log_density(proposal, scatters, base, nu0)
+        if math.log(rng.random()) < value - current:
+            log_s, current = proposal, value
+    return log_s
+
+
 class DPGMM:
     """DP Gaussian mixture, collapsed Gibbs with split-merge (scikit-learn conventions).
 
@@ -336,15 +393,23 @@ class DPGMM:
     n_sweeps : Gibbs sweeps over all points.
     split_merge : split-merge proposals after each sweep.
     init : "kmeans" (over-clustering with `n_init_clusters`) or "single" (one component).
+    sample_alpha : draw alpha after each sweep under a Gamma(`alpha_prior`) prior
+        (shape, rate); `alpha` is then the chain's first value.
+    sample_scale : draw the prior scale after each sweep (log-uniform prior);
+        `cov_shrink` is then the chain's first value.
     """
 
     def __init__(
         self, *, alpha: float = 1.0, kappa0: float | None = None, nu0: float | None = None,
         mu0: Array | None = None, psi0: Array | None = None, cov_shrink: float = 20.0,
         n_sweeps: int = 30, split_merge: int = 150, init: str = "kmeans", n_init_clusters: int = 60,
-        random_state: int | None = None,
+        random_state: int | None = None, sample_alpha: bool = False,
+        alpha_prior: tuple[float, float] = (1.0, 1.0), sample_scale: bool = False,
     ) -> None:  # fmt: skip
         self.alpha = alpha
+        self.sample_alpha = sample_alpha
+        self.alpha_prior = alpha_prior
+        self.sample_scale = sample_scale
         self.kappa0 = kappa0
         self.nu0 = nu0
         self.mu0 = mu0
@@ -375,24 +440,40 @@ class DPGMM:
         for k in np.unique(self._labels):
             self._set(k, np.flatnonzero(self._labels == k))
         prior_pred = Component(prior).log_predictive(x)
-        kappa0, mu0, chol0, logdet0 = prior.kernel_args()
+        self.alpha_ = float(self.alpha)
+        # psi0 = s * base; s is 1 / cov_shrink unless psi0 was given.
+        base = prior.psi0 * self.cov_shrink
+        log_s = -math.log(self.cov_shrink)
         self.trace_: list[dict[str, float]] = []
         self.split_merge_accepted_ = 0
         from tqdm import tqdm
 
         for sweep in tqdm(range(self.n_sweeps), desc="DPGMM sweeps", disable=not progress):
+            kappa0, mu0, chol0, logdet0 = self.prior_.kernel_args()
             ok = _gibbs_sweep(
                 x, self._labels, rng.permutation(x.shape[0]), rng.random(x.shape[0]), self._n,
-                self._mean, self._chol, self._logdet, self._active, kappa0, float(prior.nu0), mu0,
-                chol0, logdet0, math.log(self.alpha), prior_pred,
+                self._mean, self._chol, self._logdet, self._active, kappa0,
+                float(self.prior_.nu0), mu0, chol0, logdet0, math.log(self.alpha_), prior_pred,
             )  # fmt: skip
             if not ok:
                 self._refresh()  # round-off broke a downdate: recompute every component
             for _ in range(self.split_merge):
                 self.split_merge_accepted_ += self._split_merge(rng)
-            self.trace_.append(
-                {"sweep": sweep, "K": int(self._active.sum()), "log_joint": self.log_joint()}
-            )
+            k_now = int(self._active.sum())
+            row: dict[str, float] = {"sweep": sweep, "K": k_now}
+            if self.sample_alpha:
+                shape, rate = self.alpha_prior
+                self.alpha_ = escobar_west_alpha(self.alpha_, k_now, x.shape[0], shape=shape,
+                                                 rate=rate, rng=rng)  # fmt: skip
+                row["alpha"] = self.alpha_
+            if self.sample_scale:
+                scatters = component_scatters(x, self._labels, self.prior_)
+                log_s = sample_log_scale(log_s, scatters, base, float(self.prior_.nu0), rng=rng)
+                self._rescale(math.exp(log_s) * base)
+                prior_pred = Component(self.prior_).log_predictive(x)
+                row["cov_shrink"] = math.exp(-log_s)
+            row["log_joint"] = self.log_joint()
+            self.trace_.append(row)
         self._compact()
         self.labels_ = self._labels.copy()
         self.n_clusters_ = int(self._active.sum())
@@ -444,6 +525,14 @@ class DPGMM:
         self._active[k] = True
         self._labels[members] = k
 
+    def _rescale(self, psi0: Array) -> None:
+        """The base measure with a new psi0; every slot recomputed under it."""
+        p = self.prior_
+        self.prior_ = NormalWishart(p.mu0, p.kappa0, p.nu0, psi0)
+        for k in np.flatnonzero(~self._active):
+            self._set(int(k), np.empty(0, dtype=np.int64))
+        self._refresh()
+
     def _refresh(self) -> None:
         for k in np.flatnonzero(self._active):
             self._set(int(k), np.flatnonzero(self._labels == k))
@@ -485,7 +574,7 @@ class DPGMM:
         with_i = np.concatenate([[i], others[side]])
         with_j = np.concatenate([[j], others[~side]])
         crp = (
-            math.log(self.alpha)
+            math.log(self.alpha_)
             + gammaln(with_i.size)
             + gammaln(with_j.size)
             - gammaln(members.size)
@@ -512,10 +601,10 @@ class DPGMM:
         ks = np.flatnonzero(self._active)
         counts = self._n[ks].astype(np.float64)
         crp = (
-            ks.size * math.log(self.alpha)
+            ks.size * math.log(self.alpha_)
             + gammaln(counts).sum()
-            + gammaln(self.alpha)
-            - gammaln(counts.sum() + self.alpha)
+            + gammaln(self.alpha_)
+            - gammaln(counts.sum() + self.alpha_)
         )
         return float(
             crp
