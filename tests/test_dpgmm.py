@@ -225,3 +225,67 @@ def test_a_chain_that_learns_its_hyperparameters() -> None:
     assert model._component(k).log_marginal() == pytest.approx(
         log_marginal(members, model.prior_), rel=1e-9
     )
+
+
+def test_the_tempered_predictive_is_student_t_at_power_one() -> None:
+    from cosim.partition.dpgmm import _log_pred, _log_pred_tempered
+
+    prior = _prior(4)
+    comp = Component(prior)
+    rng = np.random.default_rng(8)
+    for x in rng.normal(size=(9, 4)):
+        comp.add(x)
+    for x in rng.normal(size=(5, 4)) * 3:
+        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, prior.kappa0, prior.nu0, 1.0)
+        assert _log_pred_tempered(*args) == pytest.approx(_log_pred(*args), rel=1e-10)
+
+
+def test_the_tempered_marginal_against_quadrature() -> None:
+    """In one dimension, integrate prod_i N(x_i | mu, 1/lam)^zeta under the Normal-Gamma
+    prior (lam ~ Gamma(nu0 / 2, rate psi0 / 2), mu ~ N(mu0, 1 / (kappa0 lam)))."""
+    from scipy import integrate
+    from scipy.stats import gamma, norm
+
+    prior = NormalWishart(np.array([0.5]), 0.8, 3.0, np.array([[2.0]]))
+    points = np.array([[0.1], [1.3], [-0.4]])
+    zeta = 0.35
+
+    def integrand(mu: float, lam: float) -> float:
+        like = np.prod(norm.pdf(points[:, 0], mu, 1 / np.sqrt(lam)) ** zeta)
+        return float(like * norm.pdf(mu, 0.5, 1 / np.sqrt(0.8 * lam))
+                     * gamma.pdf(lam, 1.5, scale=2 / 2.0))  # fmt: skip
+
+    value = integrate.dblquad(integrand, 0, 60, -30, 30, epsabs=1e-12)[0]
+    assert log_marginal(points, prior, zeta=zeta) == pytest.approx(np.log(value), rel=1e-6)
+
+
+def test_tempered_updates_agree_with_the_statistics_and_the_chain_rule() -> None:
+    prior = _prior(3)
+    zeta = 0.2
+    points = np.random.default_rng(9).normal(size=(12, 3))
+    comp = Component(prior, zeta=zeta)
+    chain = 0.0
+    for x in points:
+        chain += comp.log_predictive(x)[0]
+        comp.add(x)
+    assert comp.log_marginal() == pytest.approx(chain, rel=1e-9)
+    assert log_marginal(points, prior, zeta=zeta) == pytest.approx(chain, rel=1e-9)
+    comp.remove(points[-1])
+    assert comp.log_marginal() == pytest.approx(log_marginal(points[:-1], prior, zeta=zeta),
+                                                rel=1e-9)  # fmt: skip
+    assert log_marginal(points, prior, zeta=zeta) != pytest.approx(log_marginal(points, prior))
+
+
+def test_a_tempered_chain_merges_whole_clusters() -> None:
+    """A lower power makes broad components cheaper: clusters merge, none is split."""
+    x, truth = _blobs(3)
+    plain = DPGMM(n_init_clusters=20, n_sweeps=10, split_merge=20, random_state=0).fit(x)
+    tempered = DPGMM(n_init_clusters=20, n_sweeps=10, split_merge=20, random_state=0,
+                     likelihood_power=0.3).fit(x)  # fmt: skip
+    assert adjusted_rand_score(truth, plain.labels_) >= 0.9
+    assert tempered.n_clusters_ < plain.n_clusters_
+    for k in range(5):  # each true cluster lies (almost) whole in one component
+        assert np.bincount(tempered.labels_[truth == k]).max() >= 0.95 * 60
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="likelihood_power"):
+            DPGMM(likelihood_power=bad)

@@ -27,8 +27,12 @@ It writes OUT/diagnostics.json and OUT/dpgmm_trace.png (K, the log joint
 density and, with --learn-hyper, the learned cov_shrink and alpha against the
 sweep, one line per chain).
 
+With --likelihood-power ZETA each trip end's likelihood is raised to ZETA
+(a coarsened posterior: `DPGMM(likelihood_power=...)`).
+
 Usage: python tools/partition_diagnostics.py [--chains 4] [--sweeps N] [--learn-hyper]
-       [--no-located] [--set KEY=VALUE ...] [--out results/partition_diagnostics]
+       [--likelihood-power ZETA] [--no-located] [--set KEY=VALUE ...]
+       [--out results/partition_diagnostics]
 """
 
 from __future__ import annotations
@@ -89,6 +93,8 @@ def main() -> int:
     parser.add_argument("--sweeps", type=int, default=None, help="default partition.sweeps")
     parser.add_argument("--learn-hyper", action="store_true",
                         help="sample alpha and the prior scale with the labels")
+    parser.add_argument("--likelihood-power", type=float, default=1.0,
+                        help="zeta: each trip end's likelihood raised to this power")
     parser.add_argument("--no-located", action="store_true",
                         help="skip the chains fitted on located trip ends only")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -138,7 +144,8 @@ def main() -> int:
         t = time.perf_counter()
         model = DPGMM(alpha=part.alpha, cov_shrink=part.cov_shrink,
                       n_sweeps=args.sweeps or part.sweeps, random_state=seed,
-                      sample_alpha=args.learn_hyper, sample_scale=args.learn_hyper).fit(x)
+                      sample_alpha=args.learn_hyper, sample_scale=args.learn_hyper,
+                      likelihood_power=args.likelihood_power).fit(x)
         print(f"chain {seed}: " + ", ".join(f"{key} {value:.4g}"
                                             for key, value in model.trace_[-1].items()),
               file=sys.stderr)  # fmt: skip
@@ -205,10 +212,12 @@ def main() -> int:
     write_text_atomic(out / "diagnostics.json", json.dumps(
         {"network": str(net_path), "points": int(point_links.size),
          "located_share": float(located.mean()), "learn_hyper": args.learn_hyper,
+         "likelihood_power": args.likelihood_power,
          "thinness": _thinness(embedding, point_links, truth[located], located),
          "chains": chains}, indent=1) + "\n")  # fmt: skip
     ks = [row["predictive"]["k"] for row in chains]
     summary = {"bench": "partition_diagnostics", "network": net_path.name, "chains": len(chains),
+               "likelihood_power": args.likelihood_power,
                "k": ks, "components": [row["components"] for row in chains]}  # fmt: skip
     if args.learn_hyper:
         summary["cov_shrink_last"] = [round(row["trace"][-1]["cov_shrink"], 1) for row in chains]

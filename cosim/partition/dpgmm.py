@@ -71,26 +71,27 @@ def _logdet(lower: Array) -> float:
 
 
 @njit(cache=True)
-def _add(n, mean, chol, logdet, k, x, kappa0):
-    kappa = kappa0 + n[k]
+def _add(n, mean, chol, logdet, k, x, kappa0, zeta):
+    # Each point weighs zeta (the likelihood's power); at zeta = 1 the textbook update.
+    kappa = kappa0 + zeta * n[k]
     diff = x - mean[k]
-    _chol_rank1(chol[k], diff * math.sqrt(kappa / (kappa + 1.0)), 1.0)
-    mean[k] += diff / (kappa + 1.0)
+    _chol_rank1(chol[k], diff * math.sqrt(zeta * kappa / (kappa + zeta)), 1.0)
+    mean[k] += zeta * diff / (kappa + zeta)
     n[k] += 1
     logdet[k] = _logdet(chol[k])
 
 
 @njit(cache=True)
-def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0):
+def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0, zeta):
     if n[k] == 1:
         n[k] = 0
         mean[k] = mu0
         chol[k] = chol0
         logdet[k] = logdet0
         return True
-    kappa = kappa0 + n[k]
-    without = (kappa * mean[k] - x) / (kappa - 1.0)
-    ok = _chol_rank1(chol[k], (x - without) * math.sqrt((kappa - 1.0) / kappa), -1.0)
+    kappa = kappa0 + zeta * n[k]
+    without = (kappa * mean[k] - zeta * x) / (kappa - zeta)
+    ok = _chol_rank1(chol[k], (x - without) * math.sqrt(zeta * (kappa - zeta) / kappa), -1.0)
     mean[k] = without
     n[k] -= 1
     logdet[k] = _logdet(chol[k])
@@ -98,8 +99,11 @@ def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0):
 
 
 @njit(cache=True)
-def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0):
-    """log Student-t posterior predictive of x under one component."""
+def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta):
+    """log posterior predictive of x under one component: Student-t at zeta = 1, else
+    the ratio of the tempered marginals with and without x."""
+    if zeta != 1.0:
+        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta)
     d = x.size
     kappa = kappa0 + n_k
     df = nu0 + n_k - d + 1.0
@@ -120,15 +124,44 @@ def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0):
 
 
 @njit(cache=True)
+def _maha(mean_k, chol_k, x):
+    """(x - mean)^T psi^-1 (x - mean) for psi = chol chol^T."""
+    d = x.size
+    z = np.empty(d)
+    total = 0.0
+    for r in range(d):
+        acc = x[r] - mean_k[r]
+        for s in range(r):
+            acc -= chol_k[r, s] * z[s]
+        z[r] = acc / chol_k[r, r]
+        total += z[r] * z[r]
+    return total
+
+
+@njit(cache=True)
+def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta):
+    d = x.size
+    kappa = kappa0 + zeta * n_k
+    nu = nu0 + zeta * n_k
+    grown = kappa + zeta
+    logdet_new = logdet_k + math.log1p(zeta * kappa / grown * _maha(mean_k, chol_k, x))
+    total = -0.5 * zeta * d * math.log(math.pi) + 0.5 * d * (math.log(kappa) - math.log(grown))
+    total += 0.5 * nu * logdet_k - 0.5 * (nu + zeta) * logdet_new
+    for j in range(d):  # log Gamma_d((nu + zeta) / 2) - log Gamma_d(nu / 2)
+        total += math.lgamma(0.5 * (nu + zeta - j)) - math.lgamma(0.5 * (nu - j))
+    return total
+
+
+@njit(cache=True)
 def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kappa0, nu0, mu0,
-                 chol0, logdet0, log_alpha, prior_pred):  # fmt: skip
+                 chol0, logdet0, log_alpha, prior_pred, zeta):  # fmt: skip
     """One sweep of single-site collapsed Gibbs; returns False on a numerical failure."""
     slots = n.size
     logp = np.empty(slots + 1)
     for t in range(order.size):
         i = order[t]
         k = labels[i]
-        if not _remove(n, mean, chol, logdet, k, x[i], kappa0, mu0, chol0, logdet0):
+        if not _remove(n, mean, chol, logdet, k, x[i], kappa0, mu0, chol0, logdet0, zeta):
             return False
         if n[k] == 0:
             active[k] = False
@@ -137,7 +170,7 @@ def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kapp
         for j in range(slots):
             if active[j]:
                 logp[j] = math.log(n[j]) + _log_pred(
-                    n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0
+                    n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0, zeta
                 )
             else:
                 logp[j] = -np.inf
@@ -161,13 +194,13 @@ def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kapp
         if pick == slots:
             pick = free
             active[pick] = True
-        _add(n, mean, chol, logdet, pick, x[i], kappa0)
+        _add(n, mean, chol, logdet, pick, x[i], kappa0, zeta)
         labels[i] = pick
     return True
 
 
 @njit(cache=True)
-def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0):
+def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0, zeta):
     """Sequential allocation of `others` between the components of i and of j.
 
     With `fixed_side` empty the sides are sampled (a split proposal); otherwise
@@ -182,14 +215,16 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
         mean[s] = mu0
         chol[s] = chol0
         logdet[s] = logdet0
-    _add(n, mean, chol, logdet, 0, x[i], kappa0)
-    _add(n, mean, chol, logdet, 1, x[j], kappa0)
+    _add(n, mean, chol, logdet, 0, x[i], kappa0, zeta)
+    _add(n, mean, chol, logdet, 1, x[j], kappa0, zeta)
     side = np.empty(others.size, dtype=np.bool_)
     log_q = 0.0
     for t in range(others.size):
         p = others[t]
-        la = math.log(n[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], kappa0, nu0)
-        lb = math.log(n[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], kappa0, nu0)
+        la = math.log(n[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], kappa0, nu0,
+                                        zeta)  # fmt: skip
+        lb = math.log(n[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], kappa0, nu0,
+                                        zeta)  # fmt: skip
         top = max(la, lb)
         log_norm = top + math.log(math.exp(la - top) + math.exp(lb - top))
         if fixed_side.size:
@@ -197,7 +232,7 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
         else:
             side[t] = uniforms[t] < math.exp(la - log_norm)
         log_q += (la if side[t] else lb) - log_norm
-        _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0)
+        _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0, zeta)
     return side, log_q
 
 
@@ -240,8 +275,9 @@ def chol_update(lower: Array, v: Array, *, sign: float = 1.0) -> Array:
 class Component:
     """One component's sufficient statistics, on the same kernels the sampler runs."""
 
-    def __init__(self, prior: NormalWishart) -> None:
+    def __init__(self, prior: NormalWishart, *, zeta: float = 1.0) -> None:
         self.prior = prior
+        self.zeta = float(zeta)  # the likelihood's power: each point weighs zeta
         self._n = np.zeros(1, dtype=np.int64)
         self._mean = prior.mu0.copy()[None, :]
         self._chol = prior.chol0.copy()[None, :, :]
@@ -261,6 +297,7 @@ class Component:
             0,
             np.asarray(x, np.float64),
             self.prior.kappa0,
+            self.zeta,
         )
 
     def remove(self, x: Array) -> None:
@@ -268,53 +305,58 @@ class Component:
             raise ValueError("component is empty")
         kappa0, mu0, chol0, logdet0 = self.prior.kernel_args()
         if not _remove(self._n, self._mean, self._chol, self._logdet, 0, np.asarray(x, np.float64),
-                       kappa0, mu0, chol0, logdet0):  # fmt: skip
+                       kappa0, mu0, chol0, logdet0, self.zeta):  # fmt: skip
             raise np.linalg.LinAlgError("downdate lost positive definiteness")
 
     def log_predictive(self, x: Array) -> Array:
-        """log Student-t posterior predictive of the rows of `x`."""
+        """log posterior predictive of the rows of `x` (Student-t at zeta = 1)."""
         rows = np.atleast_2d(np.asarray(x, dtype=np.float64))
         p = self.prior
-        return np.array(
-            [_log_pred(self.n, self.mean, self.chol, self.logdet, r, p.kappa0, p.nu0) for r in rows]
-        )
+        return np.array([_log_pred(self.n, self.mean, self.chol, self.logdet, r, p.kappa0, p.nu0,
+                                   self.zeta) for r in rows])  # fmt: skip
 
     def log_marginal(self) -> float:
-        return _log_marginal_stats(self.n, self.logdet, self.prior)
+        return _log_marginal_stats(self.n, self.logdet, self.prior, zeta=self.zeta)
 
     def covariance(self) -> Array:
         """Posterior mean of the component covariance."""
-        return (self.chol @ self.chol.T) / max(self.prior.nu0 + self.n - self.prior.dim - 1.0, 1e-9)
+        dof = self.prior.nu0 + self.zeta * self.n - self.prior.dim - 1.0
+        return (self.chol @ self.chol.T) / max(dof, 1e-9)
 
 
-def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart) -> float:
+def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart, *,
+                        zeta: float = 1.0) -> float:  # fmt: skip
     d = prior.dim
-    kappa, nu = prior.kappa0 + n, prior.nu0 + n
+    m = zeta * n  # the points' total weight
+    kappa, nu = prior.kappa0 + m, prior.nu0 + m
     return float(
-        -0.5 * n * d * np.log(np.pi) + 0.5 * d * (np.log(prior.kappa0) - np.log(kappa))
+        -0.5 * m * d * np.log(np.pi) + 0.5 * d * (np.log(prior.kappa0) - np.log(kappa))
         + 0.5 * prior.nu0 * prior.logdet0 - 0.5 * nu * logdet_n
         + multigammaln(0.5 * nu, d) - multigammaln(0.5 * prior.nu0, d)
     )  # fmt: skip
 
 
-def _stats_from_points(points: Array, prior: NormalWishart) -> tuple[int, Array, Array]:
-    """(n, posterior mean, Cholesky factor of psi_n) computed afresh from the points."""
+def _stats_from_points(points: Array, prior: NormalWishart, *,
+                       zeta: float = 1.0) -> tuple[int, Array, Array]:  # fmt: skip
+    """(n, posterior mean, Cholesky factor of psi_n) computed afresh from the points,
+    each weighing zeta."""
     n = points.shape[0]
-    kappa = prior.kappa0 + n
-    mean = (prior.kappa0 * prior.mu0 + points.sum(axis=0)) / kappa
+    kappa = prior.kappa0 + zeta * n
+    mean = (prior.kappa0 * prior.mu0 + zeta * points.sum(axis=0)) / kappa
     psi = (
         prior.psi0
-        + points.T @ points
+        + zeta * (points.T @ points)
         + prior.kappa0 * np.outer(prior.mu0, prior.mu0)
         - kappa * np.outer(mean, mean)
     )
     return n, mean, np.linalg.cholesky(0.5 * (psi + psi.T))
 
 
-def log_marginal(points: Array, prior: NormalWishart) -> float:
-    """log p(points) of one component, from its sufficient statistics."""
-    n, _, chol = _stats_from_points(np.atleast_2d(points), prior)
-    return _log_marginal_stats(n, float(_logdet(chol)), prior)
+def log_marginal(points: Array, prior: NormalWishart, *, zeta: float = 1.0) -> float:
+    """log of one component's marginal likelihood of `points`, the likelihood raised to
+    the power zeta (1: the textbook marginal), from its sufficient statistics."""
+    n, _, chol = _stats_from_points(np.atleast_2d(points), prior, zeta=zeta)
+    return _log_marginal_stats(n, float(_logdet(chol)), prior, zeta=zeta)
 
 
 def default_prior(x: Array, *, kappa0: float | None = None, nu0: float | None = None,
@@ -343,34 +385,38 @@ def escobar_west_alpha(alpha: float, k: int, n: int, *, shape: float, rate: floa
     return float(rng.gamma(shape + k - 1.0 + extra, 1.0 / post_rate))
 
 
-def scale_log_density(log_s: float, scatters: list[tuple[int, Array]], base: Array,
+def scale_log_density(log_s: float, scatters: list[tuple[float, Array]], base: Array,
                       nu0: float) -> float:  # fmt: skip
     """log p(labels' data | psi0 = s base) up to terms free of s, under a flat prior on
-    log s. `scatters` holds each component's (n, psi_n - psi0), which s does not change."""
+    log s. `scatters` holds each component's (weight, psi_n - psi0), which s does not
+    change; the weight is its points' count times the likelihood's power."""
     s = math.exp(log_s)
     psi0 = s * base
     logdet0 = float(np.linalg.slogdet(psi0)[1])
     total = 0.0
-    for n, extra in scatters:
-        total += 0.5 * nu0 * logdet0 - 0.5 * (nu0 + n) * float(np.linalg.slogdet(psi0 + extra)[1])
+    for weight, extra in scatters:
+        total += 0.5 * nu0 * logdet0 - 0.5 * (nu0 + weight) * float(
+            np.linalg.slogdet(psi0 + extra)[1]
+        )
     return total
 
 
-def component_scatters(x: Array, labels: NDArray[np.int64], prior: NormalWishart
-                       ) -> list[tuple[int, Array]]:  # fmt: skip
-    """Each component's (n, psi_n - psi0): its scatter plus the pull of its mean to mu0."""
+def component_scatters(x: Array, labels: NDArray[np.int64], prior: NormalWishart, *,
+                       zeta: float = 1.0) -> list[tuple[float, Array]]:  # fmt: skip
+    """Each component's (weight, psi_n - psi0): its scatter plus the pull of its mean to
+    mu0, each point weighing zeta."""
     out = []
     for k in np.unique(labels):
         pts = x[labels == k]
-        n = pts.shape[0]
+        weight = zeta * pts.shape[0]
         centred = pts - pts.mean(axis=0)
         dm = pts.mean(axis=0) - prior.mu0
-        shift = prior.kappa0 * n / (prior.kappa0 + n) * np.outer(dm, dm)
-        out.append((n, centred.T @ centred + shift))
+        shift = prior.kappa0 * weight / (prior.kappa0 + weight) * np.outer(dm, dm)
+        out.append((weight, zeta * (centred.T @ centred) + shift))
     return out
 
 
-def sample_log_scale(log_s: float, scatters: list[tuple[int, Array]], base: Array, nu0: float,
+def sample_log_scale(log_s: float, scatters: list[tuple[float, Array]], base: Array, nu0: float,
                      *, rng: np.random.Generator, steps: int = 20, step: float = 0.05
                      ) -> float:  # fmt: skip
     """Random-walk Metropolis on log s for `steps` proposals; the last state."""
@@ -397,6 +443,10 @@ class DPGMM:
         (shape, rate); `alpha` is then the chain's first value.
     sample_scale : draw the prior scale after each sweep (log-uniform prior);
         `cov_shrink` is then the chain's first value.
+    likelihood_power : zeta in (0, 1], the power each point's likelihood is raised
+        to (a coarsened posterior, Miller and Dunson 2019): each point weighs zeta
+        in its component's statistics while the CRP still counts it once, so
+        fewer, broader components pay. 1 is the plain posterior.
     """
 
     def __init__(
@@ -405,7 +455,11 @@ class DPGMM:
         n_sweeps: int = 30, split_merge: int = 150, init: str = "kmeans", n_init_clusters: int = 60,
         random_state: int | None = None, sample_alpha: bool = False,
         alpha_prior: tuple[float, float] = (1.0, 1.0), sample_scale: bool = False,
+        likelihood_power: float = 1.0,
     ) -> None:  # fmt: skip
+        if not 0.0 < likelihood_power <= 1.0:
+            raise ValueError(f"likelihood_power must be in (0, 1], got {likelihood_power}")
+        self.likelihood_power = float(likelihood_power)
         self.alpha = alpha
         self.sample_alpha = sample_alpha
         self.alpha_prior = alpha_prior
@@ -439,7 +493,8 @@ class DPGMM:
         self._labels = self._initial_labels(x, rng)
         for k in np.unique(self._labels):
             self._set(k, np.flatnonzero(self._labels == k))
-        prior_pred = Component(prior).log_predictive(x)
+        zeta = self.likelihood_power
+        prior_pred = Component(prior, zeta=zeta).log_predictive(x)
         self.alpha_ = float(self.alpha)
         # psi0 = s * base; s is 1 / cov_shrink unless psi0 was given.
         base = prior.psi0 * self.cov_shrink
@@ -454,6 +509,7 @@ class DPGMM:
                 x, self._labels, rng.permutation(x.shape[0]), rng.random(x.shape[0]), self._n,
                 self._mean, self._chol, self._logdet, self._active, kappa0,
                 float(self.prior_.nu0), mu0, chol0, logdet0, math.log(self.alpha_), prior_pred,
+                zeta,
             )  # fmt: skip
             if not ok:
                 self._refresh()  # round-off broke a downdate: recompute every component
@@ -467,10 +523,10 @@ class DPGMM:
                                                  rate=rate, rng=rng)  # fmt: skip
                 row["alpha"] = self.alpha_
             if self.sample_scale:
-                scatters = component_scatters(x, self._labels, self.prior_)
+                scatters = component_scatters(x, self._labels, self.prior_, zeta=zeta)
                 log_s = sample_log_scale(log_s, scatters, base, float(self.prior_.nu0), rng=rng)
                 self._rescale(math.exp(log_s) * base)
-                prior_pred = Component(self.prior_).log_predictive(x)
+                prior_pred = Component(self.prior_, zeta=zeta).log_predictive(x)
                 row["cov_shrink"] = math.exp(-log_s)
             row["log_joint"] = self.log_joint()
             self.trace_.append(row)
@@ -519,7 +575,8 @@ class DPGMM:
                 self.prior_.logdet0,
             )
             return
-        n, mean, chol = _stats_from_points(self._x[members], self.prior_)
+        n, mean, chol = _stats_from_points(self._x[members], self.prior_,
+                                           zeta=self.likelihood_power)  # fmt: skip
         self._n[k], self._mean[k], self._chol[k] = n, mean, chol
         self._logdet[k] = _logdet(chol)
         self._active[k] = True
@@ -550,7 +607,7 @@ class DPGMM:
         self._active[: order.size] = True
 
     def _component(self, k: int) -> Component:
-        comp = Component(self.prior_)
+        comp = Component(self.prior_, zeta=self.likelihood_power)
         comp._n[0], comp._mean[0], comp._chol[0], comp._logdet[0] = (
             self._n[k],
             self._mean[k],
@@ -569,8 +626,9 @@ class DPGMM:
         others = rng.permutation(members[(members != i) & (members != j)])
         fixed = np.empty(0, dtype=np.bool_) if same else labels[others] == ki
         kappa0, mu0, chol0, logdet0 = prior.kernel_args()
+        zeta = self.likelihood_power
         side, log_q = _allocate(x, i, j, others, fixed, rng.random(others.size), kappa0,
-                                float(prior.nu0), mu0, chol0, logdet0)  # fmt: skip
+                                float(prior.nu0), mu0, chol0, logdet0, zeta)  # fmt: skip
         with_i = np.concatenate([[i], others[side]])
         with_j = np.concatenate([[j], others[~side]])
         crp = (
@@ -579,8 +637,9 @@ class DPGMM:
             + gammaln(with_j.size)
             - gammaln(members.size)
         )
-        likelihood = log_marginal(x[with_i], prior) + log_marginal(x[with_j], prior)
-        split_terms = crp + likelihood - log_marginal(x[members], prior)
+        likelihood = (log_marginal(x[with_i], prior, zeta=zeta)
+                      + log_marginal(x[with_j], prior, zeta=zeta))  # fmt: skip
+        split_terms = crp + likelihood - log_marginal(x[members], prior, zeta=zeta)
         log_accept = split_terms - log_q if same else log_q - split_terms
         if math.log(rng.random()) >= log_accept:
             return False
@@ -609,7 +668,8 @@ class DPGMM:
         return float(
             crp
             + sum(
-                _log_marginal_stats(int(self._n[k]), float(self._logdet[k]), self.prior_)
+                _log_marginal_stats(int(self._n[k]), float(self._logdet[k]), self.prior_,
+                                    zeta=self.likelihood_power)
                 for k in ks
             )
         )
