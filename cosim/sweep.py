@@ -383,7 +383,9 @@ def run_sweep(
             _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
     if not todo:
         return _ordered(sweep, rows)
-    total = len({run.run_id for run in sweep.runs if run.in_groups(groups)} | queued)
+    # The bar counts the chosen groups' runs and the references they wait for.
+    counted = {run.run_id for run in sweep.runs if run.in_groups(groups)} | queued
+    total = len(counted)
     bar = tqdm(total=total, initial=total - len(todo), unit="run", desc="sweep",
                disable=not progress)  # fmt: skip
     with _client(scheduler, workers) as client, bar:
@@ -431,7 +433,7 @@ def run_sweep(
                     _adopt(waiting_for, run.run_id, _folder(out, rows, run.run_id))
                 _write_rows(out, sweep, rows)
                 bar.update(1)
-                failed = sum(r["status"] not in ("complete", "pending") for r in rows.values())
+                failed = sum(rows[r]["status"] not in ("complete", "pending") for r in counted)
                 bar.set_postfix(failed=failed)
                 ended += 1
                 feed()

@@ -292,6 +292,18 @@ def test_a_sweep_on_the_town_runs_resumes_and_reports(small_town: Path, tmp_path
     assert (kept_bad["status"], kept_bad["error"]) == ("failed", bad["error"])
     retried = run_cli("sweep", "-c", path, "--out", out, "--group", "bad", timeout=900)
     assert retried.returncode == 1 and bad_log.stat().st_mtime_ns != log_stamp
+    assert "failed=1" in retried.stderr
+    # A good run to do again: the progress bar counts no failure of the other group.
+    shutil.rmtree(out / "runs" / rows[0]["run_id"])
+    table = (out / "sweep.csv").read_text(encoding="utf-8").splitlines()
+    table[1] = table[1].replace(",complete,", ",pending,", 1)
+    (out / "sweep.csv").write_text("\n".join(table) + "\n", encoding="utf-8")
+    redone = run_cli("sweep", "-c", path, "--out", out, "--group", "good", timeout=900)
+    assert redone.returncode == 0, redone.stderr
+    assert "failed=0" in redone.stderr and "failed=1" not in redone.stderr
+    with open(out / "sweep.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["status"] for r in rows] == ["complete", "complete", "failed"]
     nosuch = run_cli("sweep", "-c", path, "--out", out, "--group", "nosuch")
     assert nosuch.returncode == 2 and "no such group (its groups: good, bad)" in nosuch.stderr
     (out / "sweep.png").unlink()
