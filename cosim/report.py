@@ -76,7 +76,8 @@ def group_runs(configs: Sequence[Mapping[str, Any]]) -> tuple[list[list[int]], l
     labels = []
     for members in groups.values():
         c = configs[members[0]]
-        parts = [f"{c.get('dispatch.policy')}/{c.get('dispatch.travel_times')}"]
+        mode = _value(c, "dispatch.travel_times")
+        parts = ["/".join(v for v in (str(c.get("dispatch.policy")), mode) if v)]
         parts += [_short(k, c.get(k)) for k in setting if k not in POLICY_KEYS]
         if len(members) > 1:
             parts.append(f"n={len(members)}")
@@ -84,6 +85,16 @@ def group_runs(configs: Sequence[Mapping[str, Any]]) -> tuple[list[list[int]], l
             parts += [_short(k, c.get(k)) for k in differ if k in SEED_KEYS]
         labels.append(" ".join(parts))
     return list(groups.values()), labels
+
+
+def _value(row: Mapping[str, Any], key: str) -> str:
+    """A row's (or a config's) value of `key`, by its full or its last name; no travel-time
+    mode for SUMO's own dispatchers, which plan on none of ours."""
+    if key == "dispatch.travel_times":
+        policy = str(row.get("dispatch.policy", row.get("policy", "")))
+        if policy.startswith("sumo:"):
+            return ""
+    return str(row.get(key, row.get(key.split(".")[-1], "")))
 
 
 def _short(key: str, value: Any) -> str:
@@ -117,7 +128,7 @@ def sweep_series(
     for r in rows:
         if r.get("status") != "complete":
             continue
-        name = tuple(str(r.get(k, r.get(k.split(".")[-1], ""))) for k in line_keys)
+        name = tuple(_value(r, k) for k in line_keys)
         x = r.get(x_key, "") if x_key else ""
         if x_key in numeric:
             x = number(x)

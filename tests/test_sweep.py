@@ -187,6 +187,9 @@ def test_runs_group_by_setting_and_are_named_by_what_differs() -> None:
     # Only seeds differ: one group, named by its policy and mode.
     groups, labels = group_runs([config("reactive", "dynamic", s) for s in range(3)])
     assert groups == [[0, 1, 2]] and labels == ["reactive/dynamic n=3"]
+    _, labels = group_runs([config("sumo:greedyShared", "predictive", 0),
+                            config("reactive", "predictive", 0)])  # fmt: skip
+    assert labels == ["sumo:greedyShared", "reactive/predictive"]
 
 
 def test_sweep_series_pool_seeds_per_line() -> None:
@@ -198,11 +201,13 @@ def test_sweep_series_pool_seeds_per_line() -> None:
                 (0, "dpgmm", "static", 0, 0.5),
             ]]  # fmt: skip
     rows.append({**rows[0], "status": "crashed", "ontime_rate": "0.0"})  # left out
+    # SUMO's own dispatcher plans on none of our modes: its line is named by it alone.
+    rows.append({**rows[0], "policy": "sumo:greedyShared", "dispatch.travel_times": "predictive"})
     varied = ["traffic.background_scale", "dispatch.travel_times", "sim.seed"]
     x_key, lines = sweep_series(rows, varied, "ontime_rate")
     assert x_key == "traffic.background_scale"
     by = {line.label: line for line in lines}
-    assert set(by) == {"dpgmm dynamic", "dpgmm static"}
+    assert set(by) == {"dpgmm dynamic", "dpgmm static", "sumo:greedyShared"}
     assert by["dpgmm dynamic"].x == [0.0, 1.0]
     assert [e.mean for e in by["dpgmm dynamic"].y] == pytest.approx([0.85, 0.65])
     assert [e.n for e in by["dpgmm static"].y] == [1]
