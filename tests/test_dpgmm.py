@@ -228,16 +228,31 @@ def test_a_chain_that_learns_its_hyperparameters() -> None:
 
 
 def test_the_tempered_predictive_is_student_t_at_power_one() -> None:
-    from cosim.partition.dpgmm import _log_pred, _log_pred_tempered
+    from cosim.partition.dpgmm import _log_pred, _log_pred_tempered, gamma_steps
 
     prior = _prior(4)
     comp = Component(prior)
     rng = np.random.default_rng(8)
     for x in rng.normal(size=(9, 4)):
         comp.add(x)
+    steps = gamma_steps(4, prior.nu0, 1.0, comp.n)
     for x in rng.normal(size=(5, 4)) * 3:
-        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, prior.kappa0, prior.nu0, 1.0)
+        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, prior.kappa0, prior.nu0, 1.0, steps)
         assert _log_pred_tempered(*args) == pytest.approx(_log_pred(*args), rel=1e-10)
+
+
+def test_the_multigamma_steps_against_scipy() -> None:
+    from scipy.special import multigammaln
+
+    from cosim.partition.dpgmm import gamma_steps
+
+    d, nu0, zeta = 5, 7.5, 0.3
+    steps = gamma_steps(d, nu0, zeta, 40)
+    for n in (0, 1, 17, 40):
+        direct = multigammaln(0.5 * (nu0 + zeta * (n + 1)), d) - multigammaln(
+            0.5 * (nu0 + zeta * n), d
+        )
+        assert steps[n] == pytest.approx(direct, rel=1e-12, abs=1e-12)
 
 
 def test_the_tempered_marginal_against_quadrature() -> None:

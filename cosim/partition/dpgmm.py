@@ -99,11 +99,11 @@ def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0, zeta):
 
 
 @njit(cache=True)
-def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta):
+def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps):
     """log posterior predictive of x under one component: Student-t at zeta = 1, else
-    the ratio of the tempered marginals with and without x."""
+    the ratio of the tempered marginals with and without x (`steps`: gamma_steps)."""
     if zeta != 1.0:
-        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta)
+        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps)
     d = x.size
     kappa = kappa0 + n_k
     df = nu0 + n_k - d + 1.0
@@ -139,7 +139,7 @@ def _maha(mean_k, chol_k, x):
 
 
 @njit(cache=True)
-def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta):
+def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps):
     d = x.size
     kappa = kappa0 + zeta * n_k
     nu = nu0 + zeta * n_k
@@ -147,14 +147,21 @@ def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta):
     logdet_new = logdet_k + math.log1p(zeta * kappa / grown * _maha(mean_k, chol_k, x))
     total = -0.5 * zeta * d * math.log(math.pi) + 0.5 * d * (math.log(kappa) - math.log(grown))
     total += 0.5 * nu * logdet_k - 0.5 * (nu + zeta) * logdet_new
-    for j in range(d):  # log Gamma_d((nu + zeta) / 2) - log Gamma_d(nu / 2)
-        total += math.lgamma(0.5 * (nu + zeta - j)) - math.lgamma(0.5 * (nu - j))
-    return total
+    # The multigamma ratio depends on n_k alone; looked up, as its 2d lgamma calls
+    # made this predictive 3.3 times the Student-t's cost.
+    return total + steps[n_k]
+
+
+def gamma_steps(d: int, nu0: float, zeta: float, n_max: int) -> Array:
+    """steps[n] = log Gamma_d((nu0 + zeta (n + 1)) / 2) - log Gamma_d((nu0 + zeta n) / 2),
+    for n = 0..n_max (the tempered predictive's multigamma ratio)."""
+    nu = nu0 + zeta * np.arange(n_max + 1, dtype=np.float64)[:, None] - np.arange(d)[None, :]
+    return np.ascontiguousarray((gammaln(0.5 * (nu + zeta)) - gammaln(0.5 * nu)).sum(axis=1))
 
 
 @njit(cache=True)
 def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kappa0, nu0, mu0,
-                 chol0, logdet0, log_alpha, prior_pred, zeta):  # fmt: skip
+                 chol0, logdet0, log_alpha, prior_pred, zeta, steps):  # fmt: skip
     """One sweep of single-site collapsed Gibbs; returns False on a numerical failure."""
     slots = n.size
     logp = np.empty(slots + 1)
@@ -170,7 +177,7 @@ def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kapp
         for j in range(slots):
             if active[j]:
                 logp[j] = math.log(n[j]) + _log_pred(
-                    n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0, zeta
+                    n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0, zeta, steps
                 )
             else:
                 logp[j] = -np.inf
@@ -200,7 +207,8 @@ def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kapp
 
 
 @njit(cache=True)
-def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0, zeta):
+def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0, zeta,
+              steps):  # fmt: skip
     """Sequential allocation of `others` between the components of i and of j.
 
     With `fixed_side` empty the sides are sampled (a split proposal); otherwise
@@ -222,9 +230,9 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
     for t in range(others.size):
         p = others[t]
         la = math.log(n[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], kappa0, nu0,
-                                        zeta)  # fmt: skip
+                                        zeta, steps)  # fmt: skip
         lb = math.log(n[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], kappa0, nu0,
-                                        zeta)  # fmt: skip
+                                        zeta, steps)  # fmt: skip
         top = max(la, lb)
         log_norm = top + math.log(math.exp(la - top) + math.exp(lb - top))
         if fixed_side.size:
@@ -312,8 +320,9 @@ class Component:
         """log posterior predictive of the rows of `x` (Student-t at zeta = 1)."""
         rows = np.atleast_2d(np.asarray(x, dtype=np.float64))
         p = self.prior
+        steps = _steps_for(p, self.zeta, self.n)
         return np.array([_log_pred(self.n, self.mean, self.chol, self.logdet, r, p.kappa0, p.nu0,
-                                   self.zeta) for r in rows])  # fmt: skip
+                                   self.zeta, steps) for r in rows])  # fmt: skip
 
     def log_marginal(self) -> float:
         return _log_marginal_stats(self.n, self.logdet, self.prior, zeta=self.zeta)
@@ -322,6 +331,11 @@ class Component:
         """Posterior mean of the component covariance."""
         dof = self.prior.nu0 + self.zeta * self.n - self.prior.dim - 1.0
         return (self.chol @ self.chol.T) / max(dof, 1e-9)
+
+
+def _steps_for(prior: NormalWishart, zeta: float, n_max: int) -> Array:
+    """gamma_steps up to n_max, or an empty table where the Student-t needs none."""
+    return gamma_steps(prior.dim, prior.nu0, zeta, n_max) if zeta != 1.0 else np.zeros(0)
 
 
 def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart, *,
@@ -494,6 +508,7 @@ class DPGMM:
         for k in np.unique(self._labels):
             self._set(k, np.flatnonzero(self._labels == k))
         zeta = self.likelihood_power
+        self._steps = _steps_for(prior, zeta, x.shape[0])  # nu0 stays, whatever psi0 does
         prior_pred = Component(prior, zeta=zeta).log_predictive(x)
         self.alpha_ = float(self.alpha)
         # psi0 = s * base; s is 1 / cov_shrink unless psi0 was given.
@@ -509,7 +524,7 @@ class DPGMM:
                 x, self._labels, rng.permutation(x.shape[0]), rng.random(x.shape[0]), self._n,
                 self._mean, self._chol, self._logdet, self._active, kappa0,
                 float(self.prior_.nu0), mu0, chol0, logdet0, math.log(self.alpha_), prior_pred,
-                zeta,
+                zeta, self._steps,
             )  # fmt: skip
             if not ok:
                 self._refresh()  # round-off broke a downdate: recompute every component
@@ -628,7 +643,8 @@ class DPGMM:
         kappa0, mu0, chol0, logdet0 = prior.kernel_args()
         zeta = self.likelihood_power
         side, log_q = _allocate(x, i, j, others, fixed, rng.random(others.size), kappa0,
-                                float(prior.nu0), mu0, chol0, logdet0, zeta)  # fmt: skip
+                                float(prior.nu0), mu0, chol0, logdet0, zeta,
+                                self._steps)  # fmt: skip
         with_i = np.concatenate([[i], others[side]])
         with_j = np.concatenate([[j], others[~side]])
         crp = (
