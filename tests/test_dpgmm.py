@@ -304,3 +304,15 @@ def test_a_tempered_chain_merges_whole_clusters() -> None:
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match="likelihood_power"):
             DPGMM(likelihood_power=bad)
+
+
+def test_the_repeat_ess_power() -> None:
+    from cosim.partition.dpgmm import repeat_ess_power
+
+    distinct = np.arange(12.0).reshape(6, 2)
+    assert repeat_ess_power(distinct) == pytest.approx(1.0)
+    # Counts 3, 1, 1, 1 (n = 6): n_eff = 36 / 12 = 3, half the points.
+    x = np.vstack([distinct[[0, 0, 0]], distinct[1:4]])
+    assert repeat_ess_power(x) == pytest.approx(3.0 / 6.0)
+    # One point repeated n times carries the weight of one.
+    assert repeat_ess_power(np.ones((5, 3))) == pytest.approx(1.0 / 5.0)

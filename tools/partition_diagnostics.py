@@ -11,8 +11,11 @@ ARI against the locations the trip ends were drawn from, diffuse ends left out):
   `partition.min_region_points` trip ends left out);
 - `labels`: the sampler's own last labels of the trip ends, no link rule;
 - `polished`: EM-GMM started from the chain's components at its K;
+- `nearest_mean`: each link to the nearest mean (MDS space) of those components;
+- `travel_rule`: each link to the `predictive` region centre it reaches soonest;
 - `located`: a chain fitted on the located trip ends only (no diffuse ends);
-- the baselines at the chain's K: k-means on coordinates, EM-GMM in MDS space.
+- the baselines at the chain's K: k-means on coordinates (also under the
+  travel-time link rule, `kmeans_travel_rule`), EM-GMM and k-means in MDS space.
 
 With --learn-hyper the chains also draw the concentration (Gamma(1, 1) prior)
 and the prior scale (log-uniform) after each sweep, so K is the one the
@@ -28,10 +31,11 @@ density and, with --learn-hyper, the learned cov_shrink and alpha against the
 sweep, one line per chain).
 
 With --likelihood-power ZETA each trip end's likelihood is raised to ZETA
-(a coarsened posterior: `DPGMM(likelihood_power=...)`).
+(a coarsened posterior: `DPGMM(likelihood_power=...)`); `ess` takes ZETA from
+the trip ends' effective sample size over their links (`repeat_ess_power`).
 
 Usage: python tools/partition_diagnostics.py [--chains 4] [--sweeps N] [--learn-hyper]
-       [--likelihood-power ZETA] [--no-located] [--set KEY=VALUE ...]
+       [--likelihood-power ZETA|ess] [--no-located] [--set KEY=VALUE ...]
        [--out results/partition_diagnostics]
 """
 
@@ -93,8 +97,9 @@ def main() -> int:
     parser.add_argument("--sweeps", type=int, default=None, help="default partition.sweeps")
     parser.add_argument("--learn-hyper", action="store_true",
                         help="sample alpha and the prior scale with the labels")
-    parser.add_argument("--likelihood-power", type=float, default=1.0,
-                        help="zeta: each trip end's likelihood raised to this power")
+    parser.add_argument("--likelihood-power", default="1",
+                        help="zeta: each trip end's likelihood raised to this power; 'ess' "
+                             "for the trip ends' effective sample size over their links")
     parser.add_argument("--no-located", action="store_true",
                         help="skip the chains fitted on located trip ends only")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -110,7 +115,7 @@ def main() -> int:
     from cosim.demand.synthetic import DIFFUSE
     from cosim.errors import CosimError
     from cosim.partition.baselines import fit_baseline
-    from cosim.partition.dpgmm import DPGMM
+    from cosim.partition.dpgmm import DPGMM, repeat_ess_power
     from cosim.partition.evaluate import centre_links, score_partition
     from cosim.partition.pipeline import _distances, _embedding, _regions, _trip_ends
     from cosim.paths import TravelTimeOracle
@@ -131,6 +136,17 @@ def main() -> int:
     travel = TravelTimeOracle(graph)
     located = truth != DIFFUSE
     points = embedding[point_links]
+    try:
+        zeta = (repeat_ess_power(points) if args.likelihood_power == "ess"
+                else float(args.likelihood_power))  # fmt: skip
+    except ValueError:
+        print(f"partition_diagnostics: error: --likelihood-power {args.likelihood_power!r}: "
+              "need a number in (0, 1] or 'ess'", file=sys.stderr)
+        return 2
+    if not 0.0 < zeta <= 1.0:
+        print(f"partition_diagnostics: error: --likelihood-power {zeta:g} is not in (0, 1]",
+              file=sys.stderr)
+        return 2
 
     def ari(point_regions: NDArray[np.int64]) -> float:
         return float(adjusted_rand_score(truth[located], point_regions[located]))
@@ -145,7 +161,7 @@ def main() -> int:
         model = DPGMM(alpha=part.alpha, cov_shrink=part.cov_shrink,
                       n_sweeps=args.sweeps or part.sweeps, random_state=seed,
                       sample_alpha=args.learn_hyper, sample_scale=args.learn_hyper,
-                      likelihood_power=args.likelihood_power).fit(x)
+                      likelihood_power=zeta).fit(x)
         print(f"chain {seed}: " + ", ".join(f"{key} {value:.4g}"
                                             for key, value in model.trace_[-1].items()),
               file=sys.stderr)  # fmt: skip
@@ -159,8 +175,15 @@ def main() -> int:
         k = int(used.size)
         row: dict[str, Any] = {"seed": seed, "fit_s": round(fit_s, 1),
                                "components": model.n_clusters_, "trace": model.trace_}  # fmt: skip
-        row["predictive"] = scored(link_region, centre_links(embedding, model.means_[used],
-                                                             link_region))  # fmt: skip
+        centres = centre_links(embedding, model.means_[used], link_region)
+        row["predictive"] = scored(link_region, centres)
+        # Other link rules on the same components: each link to the nearest region
+        # mean in the MDS space, or to the region centre it reaches soonest.
+        d2 = ((embedding[:, None, :] - model.means_[used][None]) ** 2).sum(axis=2)
+        nearest = np.argmin(d2, axis=1)
+        row["nearest_mean"] = scored(nearest, centre_links(embedding, model.means_[used],
+                                                           nearest))  # fmt: skip
+        row["travel_rule"] = scored(np.argmin(travel.to_links(centres), axis=0), centres)
         tt, std = _score_labels(travel, point_links, model.labels_, embedding, model.means_)
         row["labels"] = {"k": model.n_clusters_, "tt_s": tt, "std_s": std,
                          "ari": ari(model.labels_)}  # fmt: skip
@@ -172,11 +195,16 @@ def main() -> int:
                               random_state=seed).fit(points)  # fmt: skip
         polished = gmm.predict(embedding)
         row["polished"] = scored(polished, centre_links(embedding, gmm.means_, polished))
-        for method, coords in (("kmeans", graph.midpoints_m), ("gmm", embedding)):
+        for name, method, coords in (("kmeans", "kmeans", graph.midpoints_m),
+                                     ("gmm", "gmm", embedding),
+                                     ("kmeans_mds", "kmeans", embedding)):  # fmt: skip
             base = fit_baseline(method, coords[point_links], coords, k, random_state=seed)
             ok = base.status == "ok"
-            row[f"{method}_at_k"] = (scored(base.link_region, base.centres) if ok
-                                     else {"status": base.status})  # fmt: skip
+            row[f"{name}_at_k"] = (scored(base.link_region, base.centres) if ok
+                                   else {"status": base.status})  # fmt: skip
+            if name == "kmeans":  # the paper's baseline under the travel-time link rule
+                row["kmeans_travel_rule"] = scored(
+                    np.argmin(travel.to_links(base.centres), axis=0), base.centres)
         if not args.no_located:
             only, _ = fit(points[located], seed)
             only_region, only_used = _regions(only, embedding, part.min_region_points)
@@ -212,17 +240,18 @@ def main() -> int:
     write_text_atomic(out / "diagnostics.json", json.dumps(
         {"network": str(net_path), "points": int(point_links.size),
          "located_share": float(located.mean()), "learn_hyper": args.learn_hyper,
-         "likelihood_power": args.likelihood_power,
+         "likelihood_power": zeta,
          "thinness": _thinness(embedding, point_links, truth[located], located),
          "chains": chains}, indent=1) + "\n")  # fmt: skip
     ks = [row["predictive"]["k"] for row in chains]
     summary = {"bench": "partition_diagnostics", "network": net_path.name, "chains": len(chains),
-               "likelihood_power": args.likelihood_power,
+               "likelihood_power": round(zeta, 4),
                "k": ks, "components": [row["components"] for row in chains]}  # fmt: skip
     if args.learn_hyper:
         summary["cov_shrink_last"] = [round(row["trace"][-1]["cov_shrink"], 1) for row in chains]
         summary["alpha_last"] = [round(row["trace"][-1]["alpha"], 2) for row in chains]
-    variants = ["predictive", "labels", "polished", "kmeans_at_k", "gmm_at_k"]
+    variants = ["predictive", "labels", "polished", "nearest_mean", "travel_rule",
+                "kmeans_at_k", "kmeans_travel_rule", "gmm_at_k", "kmeans_mds_at_k"]
     for variant in variants + ([] if args.no_located else ["located"]):
         values = [row[variant].get("tt_s") for row in chains]
         summary[f"tt_s_{variant}"] = [round(v, 1) if v is not None else None for v in values]

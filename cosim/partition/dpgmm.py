@@ -373,6 +373,18 @@ def log_marginal(points: Array, prior: NormalWishart, *, zeta: float = 1.0) -> f
     return _log_marginal_stats(n, float(_logdet(chol)), prior, zeta=zeta)
 
 
+def repeat_ess_power(x: Array) -> float:
+    """n_eff / n for points that repeat: Kish's effective sample size of the distinct
+    points weighted by how often each occurs, n_eff = n^2 / sum(count^2).
+
+    Trip ends that share a link share one point of the embedding: they say where
+    that link is once, not as often as they occur. As a likelihood power
+    (`likelihood_power`) it gives all the points together the weight n_eff.
+    """
+    _, counts = np.unique(np.asarray(x), axis=0, return_counts=True)
+    return float(counts.sum() / np.square(counts, dtype=np.float64).sum())
+
+
 def default_prior(x: Array, *, kappa0: float | None = None, nu0: float | None = None,
                   mu0: Array | None = None, psi0: Array | None = None,
                   cov_shrink: float = 20.0) -> NormalWishart:  # fmt: skip
