@@ -121,6 +121,15 @@ class PartitionConfig:
     cov_shrink: float = 20.0
     # Components with fewer trip ends than this are sampler leftovers, not regions.
     min_region_points: int = 20
+    # "ess": each trip end's likelihood raised to n_eff / n, the trip ends' effective
+    # sample size over the links they share (a coarsened posterior; docs/partition.md).
+    coarsening: str = "none"
+    # Draw the concentration (Gamma(1, 1) prior) and the prior scale (log-uniform) with
+    # the labels; alpha and cov_shrink are then only where the chain starts.
+    learn_hyper: bool = False
+    # Each link's region: "predictive" (the component of highest posterior predictive)
+    # or "travel_time" (the region centre it reaches soonest).
+    link_rule: str = "predictive"
 
 
 @dataclass(frozen=True)
@@ -178,6 +187,8 @@ _PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source"
               ("traffic", "route_files")}  # fmt: skip
 _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("traffic", "route_files"): (), ("traffic", "routing_algorithm"): "dijkstra",
+    ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
+    ("partition", "link_rule"): "predictive",
 }
 
 
@@ -211,6 +222,8 @@ _CHOICES = {
     ("dispatch", "travel_times"): ("dynamic", "static", "predictive", "oracle"),
     ("dispatch", "policy"): tuple(POLICIES),
     ("traffic", "routing_algorithm"): ("dijkstra", "astar"),
+    ("partition", "coarsening"): ("none", "ess"),
+    ("partition", "link_rule"): ("predictive", "travel_time"),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

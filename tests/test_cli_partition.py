@@ -6,6 +6,8 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import run_cli
 
 PARTITION_KEYS = {"n_links", "mds", "dpgmm", "comparison"}
@@ -41,3 +43,39 @@ def test_partition_of_the_small_town(small_town: Path, tmp_path: Path) -> None:
     for name in ("mape_vs_dims", "partition_map", "tt_to_centre_vs_k", "cluster_tt_hist"):
         assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert "DPGMM: K =" in result.stdout
+
+
+def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path) -> None:
+    """partition.coarsening = ess, learn_hyper and link_rule = travel_time together."""
+    import numpy as np
+
+    from cosim.config import load_config
+    from cosim.partition.pipeline import _trip_ends, run_partition
+    from cosim.paths import TravelTimeOracle
+
+    settings = ["partition.dims=3", "partition.points=400", "partition.sweeps=6",
+                "partition.sweep_links=40", "demand.trips_per_hour=2000",
+                "partition.coarsening=ess", "partition.learn_hyper=true",
+                "partition.link_rule=travel_time"]  # fmt: skip
+    config = load_config(None, settings)
+    result = run_partition(config, network=small_town / "network.net.xml.gz", comparison_k=[5])
+    dp = result.summary["dpgmm"]
+    # The power from the trip ends' link counts, independently of the points' duplicates.
+    links, _ = _trip_ends(config, result.graph)
+    counts = np.bincount(links)
+    assert dp["likelihood_power"] == pytest.approx(links.size / np.square(counts).sum())
+    assert 0 < dp["likelihood_power"] < 1
+    assert sum(dp["posterior_k"].values()) == pytest.approx(1.0)
+    assert {int(k) for k in dp["posterior_k"]} <= {int(row["K"]) for row in dp["trace"]}
+    assert {"alpha", "cov_shrink"} <= dp["trace"][-1].keys()
+    # No link reaches another region's centre sooner than its own.
+    to_centre = TravelTimeOracle(result.graph).to_links(result.centres)
+    own = to_centre[result.link_region, np.arange(result.graph.n_links)]
+    reachable = np.isfinite(to_centre).any(axis=0)
+    assert np.all(own[reachable] <= to_centre.min(axis=0)[reachable])
+    assert np.all(to_centre[np.arange(result.centres.size), result.centres] == 0)
+    # The defaults leave run ids as they were: these keys are hashed only when set.
+    assert load_config(None, []).run_id() == load_config(
+        None, ["partition.coarsening=none", "partition.learn_hyper=false",
+               "partition.link_rule=predictive"]).run_id()  # fmt: skip
+    assert load_config(None, []).run_id() != config.run_id()

@@ -42,6 +42,7 @@ Usage: python tools/partition_diagnostics.py [--chains 4] [--sweeps N] [--learn-
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -134,6 +135,7 @@ def main() -> int:
         print(f"partition_diagnostics: error: {exc}", file=sys.stderr)
         return 2
     travel = TravelTimeOracle(graph)
+    predictive_rule = dataclasses.replace(part, link_rule="predictive")
     located = truth != DIFFUSE
     points = embedding[point_links]
     try:
@@ -171,11 +173,10 @@ def main() -> int:
     for i in range(args.chains):
         seed = part.seed + i
         model, fit_s = fit(points, seed)
-        link_region, used = _regions(model, embedding, part.min_region_points)
+        link_region, used, centres = _regions(model, embedding, predictive_rule, travel)
         k = int(used.size)
         row: dict[str, Any] = {"seed": seed, "fit_s": round(fit_s, 1),
                                "components": model.n_clusters_, "trace": model.trace_}  # fmt: skip
-        centres = centre_links(embedding, model.means_[used], link_region)
         row["predictive"] = scored(link_region, centres)
         # Other link rules on the same components: each link to the nearest region
         # mean in the MDS space, or to the region centre it reaches soonest.
@@ -207,9 +208,8 @@ def main() -> int:
                     np.argmin(travel.to_links(base.centres), axis=0), base.centres)
         if not args.no_located:
             only, _ = fit(points[located], seed)
-            only_region, only_used = _regions(only, embedding, part.min_region_points)
-            row["located"] = scored(only_region, centre_links(embedding, only.means_[only_used],
-                                                              only_region))  # fmt: skip
+            only_region, _, only_centres = _regions(only, embedding, predictive_rule, travel)
+            row["located"] = scored(only_region, only_centres)
         chains.append(row)
         print(f"chain {i}: K {k} ({model.n_clusters_} components), "
               f"tt {row['predictive']['tt_s']:.1f} s against k-means "

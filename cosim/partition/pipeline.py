@@ -27,7 +27,7 @@ from cosim.demand.synthetic import DIFFUSE, generate_trips
 from cosim.errors import ConfigError, CosimError, NetworkError
 from cosim.graph import LinkGraph
 from cosim.partition.baselines import fit_baseline
-from cosim.partition.dpgmm import DPGMM
+from cosim.partition.dpgmm import DPGMM, repeat_ess_power
 from cosim.partition.evaluate import centre_links, score_partition
 from cosim.partition.mds import MDS, SweepPoint, dims_sweep, mape, pick_dims, symmetrize
 from cosim.paths import TravelTimeOracle
@@ -125,20 +125,17 @@ def run_partition(
     bar.update()
 
     t = stage("DPGMM")
-    model = DPGMM(
-        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
-    ).fit(embedding[point_links])
+    model = _fit_dpgmm(part, embedding[point_links])
     seconds["dpgmm"] = time.perf_counter() - t
     bar.update()
 
     t = stage("regions")
-    link_region, used = _regions(model, embedding, part.min_region_points)
-    centres = centre_links(embedding, model.means_[used], link_region)
+    travel = TravelTimeOracle(graph)
+    link_region, used, centres = _regions(model, embedding, part, travel)
     seconds["regions"] = time.perf_counter() - t
     bar.update()
 
     t = stage("comparison")
-    travel = TravelTimeOracle(graph)
     dp_score = score_partition(travel, point_links, link_region, centres)
     k_dp = int(used.size)
     comparison: list[dict[str, Any]] = [
@@ -185,6 +182,9 @@ def run_partition(
             "n_clusters": k_dp, "components": model.n_clusters_, "sweeps": part.sweeps,
             "seconds": round(seconds["dpgmm"], 2), "alpha": part.alpha,
             "cov_shrink": part.cov_shrink, "min_region_points": part.min_region_points,
+            "coarsening": part.coarsening, "likelihood_power": model.likelihood_power,
+            "learn_hyper": part.learn_hyper, "link_rule": part.link_rule,
+            "posterior_k": posterior_k(model.trace_),
             "split_merge_accepted": model.split_merge_accepted_,
             "trace": model.trace_,
             # Agreement with the locations the trip ends were drawn from (diffuse ends left out).
@@ -238,19 +238,46 @@ def _embedding(distances: NDArray[Any], net_key: str, cache: Path, part: Any) ->
     )
 
 
+def _fit_dpgmm(part: Any, points: NDArray[np.float64]) -> DPGMM:
+    """The DPGMM of `partition` settings on the trip ends' coordinates."""
+    zeta = repeat_ess_power(points) if part.coarsening == "ess" else 1.0
+    return DPGMM(
+        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps,
+        random_state=part.seed, sample_alpha=part.learn_hyper, sample_scale=part.learn_hyper,
+        likelihood_power=zeta,
+    ).fit(points)  # fmt: skip
+
+
+def posterior_k(trace: Sequence[dict[str, float]]) -> dict[str, float]:
+    """The share of the chain's second half at each number of components."""
+    tail = [int(row["K"]) for row in trace[len(trace) // 2:]]
+    values, counts = np.unique(tail, return_counts=True)
+    return {str(int(v)): round(float(c) / len(tail), 4) for v, c in zip(values, counts,
+                                                                         strict=True)}
+
+
 def _regions(
-    model: DPGMM, embedding: NDArray[Any], min_points: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Every link's region (0..K-1) and the components that became regions."""
+    model: DPGMM, embedding: NDArray[Any], part: Any, travel: TravelTimeOracle
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Every link's region (0..K-1), the components that became regions, and each
+    region's centre link."""
     # A component holding a handful of outlying trip ends would claim links as a region of
     # its own and count towards K; such components take no part in the region assignment.
     log_pred = model.log_predictive(embedding)
-    big = model.counts_ >= min_points
+    big = model.counts_ >= part.min_region_points
     if not big.any():
         big = model.counts_ == model.counts_.max()
     link_region = np.argmax(np.where(big, log_pred, -np.inf), axis=1)
     used = np.unique(link_region)
-    return np.searchsorted(used, link_region), used  # regions without links are dropped
+    link_region = np.searchsorted(used, link_region)  # regions without links are dropped
+    centres = centre_links(embedding, model.means_[used], link_region)
+    if part.link_rule == "travel_time":
+        # The centres stand for their regions' trip ends: each link goes to the one it
+        # reaches soonest, so no link is nearer another region's centre than its own.
+        to_centre = travel.to_links(centres)
+        reachable = np.isfinite(to_centre).any(axis=0)
+        link_region = np.where(reachable, np.argmin(to_centre, axis=0), link_region)
+    return link_region, used, centres
 
 
 def link_regions(
@@ -275,10 +302,8 @@ def link_regions(
     bar.update()
     bar.set_description("regions: DPGMM")
     point_links, _ = _trip_ends(config, graph)
-    model = DPGMM(
-        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
-    ).fit(embedding[point_links])
-    regions, _ = _regions(model, embedding, part.min_region_points)
+    model = _fit_dpgmm(part, embedding[point_links])
+    regions, _, _ = _regions(model, embedding, part, TravelTimeOracle(graph))
     bar.update()
     bar.close()
     return _cached(path, lambda: regions.astype(np.int64))
