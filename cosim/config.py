@@ -156,15 +156,19 @@ class Config:
         """The sections as plain dicts (what config.toml holds)."""
         return {f.name: dataclasses.asdict(getattr(self, f.name)) for f in _sections()}
 
-    def run_id(self) -> str:
-        """A short hash of the canonical configuration: same scenario, same id."""
+    def hashed_dict(self) -> dict[str, dict[str, Any]]:
+        """`to_dict` less the keys added later that still hold the value runs had before
+        they existed: what identifies a scenario, so that earlier results (and caches)
+        keep their ids."""
         data = self.to_dict()
-        # A key added later is left out of the hash while it holds the value runs had
-        # before it existed, so that earlier results keep their ids.
         for (section, key), unused in _UNHASHED_WHEN.items():
             if data[section].get(key) == unused:
                 del data[section][key]
-        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+        return data
+
+    def run_id(self) -> str:
+        """A short hash of the canonical configuration: same scenario, same id."""
+        text = json.dumps(self.hashed_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     def resolve(self, path: str) -> Path:

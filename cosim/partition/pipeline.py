@@ -289,7 +289,8 @@ def link_regions(
     cache = cache_dir() / "partition"
     net_key = file_digest(net_path)
     part = config.partition
-    key = _digest(net_key, config.to_dict()["partition"], config.to_dict()["demand"], "regions")
+    hashed = config.hashed_dict()  # a key added at its old value leaves the cache key as it was
+    key = _digest(net_key, hashed["partition"], hashed["demand"], "regions")
     path = cache / f"{key}.regions.npy"
     if path.exists():
         return np.load(path)
