@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from cosim import __version__
 from cosim._io import write_text_atomic
@@ -105,8 +105,44 @@ def _partition(args: argparse.Namespace) -> int:
         std = "-" if row["std_cluster_tt_s"] is None else f"{row['std_cluster_tt_s']:.1f}"
         name = f"{row['method']:<8} {row['space']:<10} {row['k']:>3}"
         print(f"{name} {mean:>22} {std:>22}  {row['status']}")
+    for line in _paper_table(s):
+        print(line)
     print(f"wrote {out}/partition.json, regions.csv, figures/")
     return 0
+
+
+def _paper_table(summary: dict[str, Any]) -> list[str]:
+    """The partition beside the paper's figures (Section II), as markdown rows."""
+    dp = summary["dpgmm"]
+    k = dp["n_clusters"]
+    at_k = {(r["method"], r["space"]): r for r in summary["comparison"] if r["k"] == k}
+    ours, kmeans, em = (at_k.get(key, {}) for key in (("dpgmm", "mds"), ("kmeans", "cartesian"),
+                                                       ("gmm", "mds")))  # fmt: skip
+
+    def versus(key: str, other: dict[str, Any]) -> str:
+        a, b = ours.get(key), other.get(key)
+        if a is None or b is None:
+            return "-"
+        change = 100.0 * (a - b) / b
+        return f"{a:.1f} s vs {b:.1f} s ({abs(change):.1f}% {'lower' if change < 0 else 'higher'})"
+
+    posterior = dp.get("posterior_k", {})
+    spread = (f"; components over the chain's second half: {min(map(int, posterior))}-"
+              f"{max(map(int, posterior))}" if posterior else "")  # fmt: skip
+    mds = summary["mds"]
+    rows = [
+        ("", "paper", "ours"),
+        ("---", "---", "---"),
+        (f"MDS MAPE at {mds['dims']} dims, p = {mds['p']:g}", "5%", f"{100 * mds['mape']:.2f}%"),
+        ("K (regions)", "30", f"{k} ({dp['components']} components{spread})"),
+        ("mean travel time to centre vs k-means at the same K", "more than 10% lower",
+         versus("mean_tt_to_center_s", kmeans)),
+        ("the same vs EM-GMM in the MDS space", "-", versus("mean_tt_to_center_s", em)),
+        ("per-cluster std vs k-means", "11.82 s vs 16.88 s", versus("std_cluster_tt_s", kmeans)),
+        ("ARI of the regions against the demand's locations", "-",
+         f"{dp['ari_regions_vs_locations']:.2f}"),
+    ]  # fmt: skip
+    return ["| " + " | ".join(cells) + " |" for cells in rows]
 
 
 SUMMARY_ROWS = [

@@ -43,6 +43,11 @@ def test_partition_of_the_small_town(small_town: Path, tmp_path: Path) -> None:
     for name in ("mape_vs_dims", "partition_map", "tt_to_centre_vs_k", "cluster_tt_hist"):
         assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert "DPGMM: K =" in result.stdout
+    table = [line for line in result.stdout.splitlines() if line.startswith("| ")]
+    assert table[0] == "|  | paper | ours |" and len(table) == 8
+    k_row = next(line for line in table if line.startswith("| K (regions)"))
+    assert f"| {summary['dpgmm']['n_clusters']} (" in k_row
+    assert -1 <= summary["dpgmm"]["ari_regions_vs_locations"] <= 1
 
 
 def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path) -> None:

@@ -191,6 +191,10 @@ def run_partition(
             "ari_vs_locations": float(
                 adjusted_rand_score(labels_true[located], model.labels_[located])
             ),
+            # The same for the regions the trip ends' links fall in (the link rule's work).
+            "ari_regions_vs_locations": float(
+                adjusted_rand_score(labels_true[located], link_region[point_links][located])
+            ),
         },
         "comparison": comparison,
         "seconds": {k: round(v, 2) for k, v in seconds.items()},
