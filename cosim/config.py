@@ -130,6 +130,8 @@ class PartitionConfig:
     # Each link's region: "predictive" (the component of highest posterior predictive)
     # or "travel_time" (the region centre it reaches soonest).
     link_rule: str = "predictive"
+    # Where the chain starts: "kmeans" (an over-clustering of 60) or "single" (one component).
+    init: str = "kmeans"
 
 
 @dataclass(frozen=True)
@@ -192,7 +194,7 @@ _PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source"
 _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("traffic", "route_files"): (), ("traffic", "routing_algorithm"): "dijkstra",
     ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
-    ("partition", "link_rule"): "predictive",
+    ("partition", "link_rule"): "predictive", ("partition", "init"): "kmeans",
 }
 
 
@@ -228,6 +230,7 @@ _CHOICES = {
     ("traffic", "routing_algorithm"): ("dijkstra", "astar"),
     ("partition", "coarsening"): ("none", "ess"),
     ("partition", "link_rule"): ("predictive", "travel_time"),
+    ("partition", "init"): ("kmeans", "single"),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

@@ -61,7 +61,7 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
     settings = ["partition.dims=3", "partition.points=400", "partition.sweeps=6",
                 "partition.sweep_links=40", "demand.trips_per_hour=2000",
                 "partition.coarsening=ess", "partition.learn_hyper=true",
-                "partition.link_rule=travel_time"]  # fmt: skip
+                "partition.link_rule=travel_time", "partition.init=single"]  # fmt: skip
     config = load_config(None, settings)
     result = run_partition(config, network=small_town / "network.net.xml.gz", comparison_k=[5])
     dp = result.summary["dpgmm"]
@@ -73,6 +73,7 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
     assert sum(dp["posterior_k"].values()) == pytest.approx(1.0)
     assert {int(k) for k in dp["posterior_k"]} <= {int(row["K"]) for row in dp["trace"]}
     assert {"alpha", "cov_shrink"} <= dp["trace"][-1].keys()
+    assert dp["trace"][0]["K"] <= 3  # from one component: a sweep makes only a few
     # No link reaches another region's centre sooner than its own.
     to_centre = TravelTimeOracle(result.graph).to_links(result.centres)
     own = to_centre[result.link_region, np.arange(result.graph.n_links)]
@@ -82,5 +83,5 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
     # The defaults leave run ids as they were: these keys are hashed only when set.
     assert load_config(None, []).run_id() == load_config(
         None, ["partition.coarsening=none", "partition.learn_hyper=false",
-               "partition.link_rule=predictive"]).run_id()  # fmt: skip
+               "partition.link_rule=predictive", "partition.init=kmeans"]).run_id()  # fmt: skip
     assert load_config(None, []).run_id() != config.run_id()

@@ -248,7 +248,7 @@ def _fit_dpgmm(part: Any, points: NDArray[np.float64]) -> DPGMM:
     return DPGMM(
         alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps,
         random_state=part.seed, sample_alpha=part.learn_hyper, sample_scale=part.learn_hyper,
-        likelihood_power=zeta,
+        likelihood_power=zeta, init=part.init,
     ).fit(points)  # fmt: skip
 
 
