@@ -47,8 +47,8 @@ def _setup(net: str, overrides: list[str]) -> tuple[Any, Any, Any]:
 
 
 def _ours(net: str, overrides: list[str], queue: mp.Queue) -> None:
-    from cosim.partition.dpgmm import DPGMM
     from cosim.partition.mds import MDS, mape, symmetrize
+    from cosim.partition.pipeline import _fit_dpgmm
 
     config, oracle, points = _setup(net, overrides)
     part = config.partition
@@ -60,13 +60,12 @@ def _ours(net: str, overrides: list[str], queue: mp.Queue) -> None:
     mds = MDS(part.dims, p=part.p).fit(distances)
     seconds["mds"] = time.perf_counter() - t
     t = time.perf_counter()
-    model = DPGMM(
-        alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps, random_state=part.seed
-    ).fit(mds.embedding_[points])
+    model = _fit_dpgmm(part, mds.embedding_[points])  # as `cosim partition` fits it
     seconds["dpgmm"] = time.perf_counter() - t
     queue.put({
         "seconds": seconds, "peak_rss_mb": peak_rss_mb(),
         "mape": mape(distances, mds.embedding_)[0], "dims": part.dims,
+        "likelihood_power": model.likelihood_power,
         # K as `cosim partition` counts regions: components with enough trip ends.
         "k": int((model.counts_ >= part.min_region_points).sum()),
         "components": model.n_clusters_,
@@ -126,6 +125,7 @@ def main() -> int:
         "seconds": {k: round(v, 2) for k, v in ours["seconds"].items()}, "total_s": round(total, 2),
         "peak_rss_mb": round(ours["peak_rss_mb"], 1), "dims": ours["dims"],
         "mape": round(ours["mape"], 4), "k": ours["k"], "components": ours["components"],
+        "likelihood_power": round(ours["likelihood_power"], 4),
         "peer_smacof_s": round(peer_mds["seconds"], 2),
         "peer_smacof_mape": round(peer_mds["mape"], 4),
         "peer_smacof_peak_rss_mb": round(peer_mds["peak_rss_mb"], 1),
