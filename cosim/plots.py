@@ -14,7 +14,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.ticker import FuncFormatter
 
 if TYPE_CHECKING:
-    from collections.abc import Mapping, Sequence
+    from collections.abc import Collection, Mapping, Sequence
     from typing import Any
 
     from matplotlib.axes import Axes
@@ -287,22 +287,33 @@ def plot_comparison(
 
 
 def plot_sweep(
-    x_key: str | None, panels: Sequence[tuple[str, Sequence[Series]]], *, columns: int = 3
+    x_key: str | None, panels: Sequence[tuple[str, Sequence[Series]]], *, columns: int = 3,
+    shares: Collection[str] = (),
 ) -> tuple[Figure, Any]:
     """Each panel a metric against the sweep's x key: one line per policy, mode and other
-    varied key, the mean over seeds with its 95% interval shaded."""
+    varied key, the mean over seeds with its 95% interval shaded. The intervals of the
+    panels titled in `shares` (rates) are cut to [0, 1], where a share can lie."""
     rows = max(1, -(-len(panels) // columns))
-    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.6 * rows), squeeze=False)
+    # One panel keeps its legend beside it, so it is drawn wider.
+    width = 8.0 if len(panels) == 1 else 4.6 * columns
+    fig, axes = plt.subplots(rows, columns, figsize=(width, 3.6 * rows), squeeze=False)
+    most = max((len(lines) for _, lines in panels), default=0)
+    palette = plt.get_cmap("tab20" if most > 10 else "tab10")
+    colours = [palette(i) for i in range(palette.N)]
     categories = sorted({x for _, lines in panels for line in lines for x in line.x
                          if isinstance(x, str)})  # fmt: skip
     for ax, (title, lines) in zip(axes.flat, panels, strict=False):
-        for line in lines:
+        for i, line in enumerate(lines):
             xs = np.array([categories.index(x) if isinstance(x, str) else x for x in line.x],
                           dtype=float)  # fmt: skip
             mean = np.array([e.mean for e in line.y])
             half = np.array([e.half_width if e.n > 1 else 0.0 for e in line.y])
-            (drawn,) = ax.plot(xs, mean, marker="o", ms=3, label=line.label)
-            ax.fill_between(xs, mean - half, mean + half, color=drawn.get_color(), alpha=0.15)
+            (drawn,) = ax.plot(xs, mean, marker="o", ms=3, label=line.label,
+                               color=colours[i % len(colours)])  # fmt: skip
+            low, high = mean - half, mean + half
+            if title in shares:
+                low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+            ax.fill_between(xs, low, high, color=drawn.get_color(), alpha=0.15)
         if categories:
             ax.set_xticks(range(len(categories)), categories, rotation=30, ha="right")
         ax.set_title(title)
@@ -310,7 +321,10 @@ def plot_sweep(
     for ax in list(axes.flat)[len(panels):]:
         ax.set_visible(False)
     if panels and panels[0][1]:
-        axes.flat[0].legend(fontsize=7)
+        if len(panels) == 1:  # beside the plot: with many lines it would hide some
+            axes.flat[0].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
+        else:
+            axes.flat[0].legend(fontsize=7)
     fig.tight_layout()
     return fig, axes
 

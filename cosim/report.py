@@ -259,8 +259,11 @@ def write_sweep_figures(
     x_key, ontime = sweep_series(rows, varied, "ontime_rate")
     for metric in metrics:
         lines = sweep_series(rows, varied, metric)[1]
-        save(plot_sweep(x_key, [(names.get(metric, metric), lines)], columns=1)[0],
+        title = names.get(metric, metric)
+        save(plot_sweep(x_key, [(title, lines)], columns=1,
+                        shares={title} if metric.endswith("_rate") else set())[0],
              figures / f"{metric}.png", 110)  # fmt: skip
     panels = [(title, sweep_series(rows, varied, key)[1]) for key, title in SWEEP_PANELS]
-    save(plot_sweep(x_key, panels)[0], out / "sweep.png", 130)
+    rates = {title for key, title in SWEEP_PANELS if key.endswith("_rate")}
+    save(plot_sweep(x_key, panels, shares=rates)[0], out / "sweep.png", 130)
     return x_key, ontime

@@ -567,3 +567,25 @@ def test_a_reference_carried_as_a_row_only_serves_no_profile(tmp_path: Path) -> 
     assert folder == tmp_path / "elsewhere" / "runs" / "0123abcd"
     _adopt({"0123abcd": [oracle]}, "0123abcd", folder)  # no folder there: nothing to read
     assert not profile_path(oracle).exists()
+
+
+def test_the_interval_of_a_rate_is_drawn_within_zero_and_one() -> None:
+    from matplotlib.collections import PolyCollection
+
+    from cosim.plots import plot_sweep
+    from cosim.report import Estimate, Series
+
+    line = Series("a", [0.0, 1.0], [Estimate(0.95, 0.2, 3), Estimate(0.1, 0.3, 3)])
+
+    def band(shares: set[str]) -> tuple[float, float]:
+        import matplotlib.pyplot as plt
+
+        fig, axes = plot_sweep("x", [("on-time rate", [line])], columns=1, shares=shares)
+        poly = next(c for c in axes.flat[0].collections if isinstance(c, PolyCollection))
+        ys = np.concatenate([p.vertices[:, 1] for p in poly.get_paths()])
+        plt.close(fig)
+        return float(ys.min()), float(ys.max())
+
+    assert band({"on-time rate"}) == pytest.approx((0.0, 1.0))
+    low, high = band(set())  # other metrics keep the interval as computed
+    assert low == pytest.approx(-0.2) and high == pytest.approx(1.15)
