@@ -170,8 +170,9 @@ class TravelTimeOracle:
         With `t_now_s` and time-dependent link times, each target's limit is a
         deadline, t_now_s + limit, and a source's time is that deadline minus the
         latest time one may leave the source and still reach the end of the target
-        by it (a backward search, exact on the binned times: the latest entry into
-        a link is monotone in the latest exit, FIFO or not). A leg is so timed as
+        by it (a backward search: exact where the binned times are FIFO; where a
+        link's time falls at a bin's edge, exact for a driver who may wait at a
+        link's end, so never more time than driving on needs). A leg is so timed as
         if driven to arrive at its deadline: exact where feasibility is decided.
         A target without a deadline (an infinite limit) keeps the static weights.
         """

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 
 import networkx as nx
 import numpy as np
@@ -195,11 +196,17 @@ def _time_on(times: np.ndarray, link: int, t: float) -> float:
     return float(times[link, k])
 
 
+def _grid(lo: float, hi: float) -> np.ndarray:
+    """Every multiple of 0.01 s in [lo, hi], each the float nearest it (no drift)."""
+    return np.arange(np.ceil(lo * 100 - 1e-6), np.floor(hi * 100 + 1e-6) + 1) / 100.0
+
+
 def _latest_leave_by_scan(times: np.ndarray, path: list[int], deadline: float) -> float:
     """The latest time one may leave the end of path[0] and reach the end of path[-1]
-    by `deadline`, scanning departures on a 0.01 s grid (the bins are whole seconds)."""
+    by `deadline`, driving on without a stop, scanning departures on a 0.01 s grid
+    (the bins are whole seconds)."""
     best = -np.inf
-    for depart in np.arange(-20.0, deadline + 1e-9, 0.01):
+    for depart in _grid(-40.0, deadline):
         t = depart
         for link in path[1:]:
             t += _time_on(times, link, t)
@@ -208,20 +215,31 @@ def _latest_leave_by_scan(times: np.ndarray, path: list[int], deadline: float) -
     return best
 
 
-@settings(max_examples=40, deadline=None)
-@given(timed_graphs(growing=False), st.integers(0, 80))
-def test_deadline_search_matches_the_latest_departure_over_all_paths(
-    case: tuple[LinkGraph, np.ndarray], deadline_s: int
-) -> None:
-    """Binned times, FIFO or not: a source's time into a target is its deadline minus
-    the latest departure that still makes it, over every simple path (a grid scan)."""
+def _latest_leave_with_waits(times: np.ndarray, path: list[int], deadline: float) -> float:
+    """As `_latest_leave_by_scan`, where one may also wait at the end of a link: from
+    the last link back, the latest grid entry that still leaves the link in time."""
+    leave_by = deadline
+    for link in reversed(path[1:]):
+        grid = _grid(-40.0, leave_by)
+        bins = np.clip(grid // 12.0, 0, times.shape[1] - 1).astype(int)
+        fits = grid[grid + times[link, bins] <= leave_by + 1e-9]
+        if fits.size == 0:
+            return -np.inf
+        leave_by = float(fits[-1])
+    return leave_by
+
+
+def _check_deadline_search(case: tuple[LinkGraph, np.ndarray], deadline_s: int,
+                           latest_on_path: Callable[..., float]) -> np.ndarray:  # fmt: skip
+    """Assert the search's time from each source is the deadline minus the best
+    `latest_on_path` over every simple path (inf if none leaves after now)."""
     graph, times = case
     oracle = TravelTimeOracle(graph)
     oracle.set_time_dependent(times, t0_s=0.0, bin_s=12.0)
     t_now, target = -20.0, 0
     got = oracle.to_links_within([target], [deadline_s - t_now], t_now_s=t_now)[0]
     for source in range(graph.n_links):
-        latest = max((_latest_leave_by_scan(times, p, deadline_s)
+        latest = max((latest_on_path(times, p, deadline_s)
                       for p in _simple_paths(graph, source, target)), default=-np.inf)  # fmt: skip
         if latest < t_now:  # not even leaving now makes it: beyond the limit
             assert np.isinf(got[source])
@@ -230,6 +248,34 @@ def test_deadline_search_matches_the_latest_departure_over_all_paths(
     # No deadline, no time to take the links at: the static weights.
     unbounded = oracle.to_links_within([target], [np.inf], t_now_s=t_now)
     np.testing.assert_allclose(unbounded, oracle.to_links([target]))
+    return got
+
+
+@settings(max_examples=40, deadline=None)
+@given(timed_graphs(growing=True), st.integers(0, 80))
+def test_deadline_search_matches_the_latest_departure_over_all_paths(
+    case: tuple[LinkGraph, np.ndarray], deadline_s: int
+) -> None:
+    """FIFO binned times: a source's time into a target is its deadline minus the
+    latest departure that still makes it, over every simple path (a grid scan)."""
+    _check_deadline_search(case, deadline_s, _latest_leave_by_scan)
+
+
+@settings(max_examples=40, deadline=None)
+@given(timed_graphs(growing=False), st.integers(0, 80))
+def test_deadline_search_on_any_binned_times_allows_waits_and_never_overstates(
+    case: tuple[LinkGraph, np.ndarray], deadline_s: int
+) -> None:
+    """Binned times that may fall (not FIFO): the search is exact for a driver who may
+    wait at a link's end, so it never gives more time than driving on needs."""
+    got = _check_deadline_search(case, deadline_s, _latest_leave_with_waits)
+    graph, times = case
+    for source in range(graph.n_links):
+        no_wait = max((_latest_leave_by_scan(times, p, deadline_s)
+                       for p in _simple_paths(graph, source, 0)),
+                      default=-np.inf)  # fmt: skip
+        if no_wait >= -20.0:
+            assert got[source] <= deadline_s - no_wait + 0.011
 
 
 @settings(max_examples=40, deadline=None)
