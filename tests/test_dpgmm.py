@@ -253,6 +253,11 @@ def test_the_multigamma_steps_against_scipy() -> None:
             0.5 * (nu0 + zeta * n), d
         )
         assert steps[n] == pytest.approx(direct, rel=1e-12, abs=1e-12)
+    from cosim.partition.dpgmm import _multigamma_ratio
+
+    for nu, nu0_, dim in ((30.2, 7.5, 5), (4000.0, 20.0, 18), (3.1, 2.5, 2)):
+        direct = multigammaln(0.5 * nu, dim) - multigammaln(0.5 * nu0_, dim)
+        assert _multigamma_ratio(nu, nu0_, dim) == pytest.approx(direct, rel=1e-12)
 
 
 def test_the_tempered_marginal_against_quadrature() -> None:
@@ -316,3 +321,44 @@ def test_the_repeat_ess_power() -> None:
     assert repeat_ess_power(x) == pytest.approx(3.0 / 6.0)
     # One point repeated n times carries the weight of one.
     assert repeat_ess_power(np.ones((5, 3))) == pytest.approx(1.0 / 5.0)
+
+
+@pytest.mark.parametrize("zeta", [1.0, 0.3])
+def test_the_split_merge_statistics_against_the_points(zeta: float) -> None:
+    """The split-merge move scores its two sides from the allocation's running
+    statistics and the merged state from theirs: each must be the marginal of the
+    same points computed afresh (the textbook posterior at zeta = 1)."""
+    from cosim.partition.dpgmm import (
+        _allocate,
+        _logdet,
+        _merged_chol,
+        _stats_from_points,
+        _steps_for,
+    )
+
+    prior = _prior(4)
+    rng = np.random.default_rng(3)
+    x = np.vstack([rng.normal(size=(15, 4)), rng.normal(3.0, 1.0, size=(10, 4))])
+    others = np.arange(2, 25)
+    kappa0, mu0, chol0, logdet0 = prior.kernel_args()
+    steps = _steps_for(prior, zeta, x.shape[0])
+    side, _, n2, mean2, chol2, logdet2 = _allocate(
+        x, 0, 1, others, np.empty(0, np.bool_), rng.random(others.size), kappa0,
+        float(prior.nu0), mu0, chol0, logdet0, zeta, steps,
+    )  # fmt: skip
+    groups = [np.concatenate([[0], others[side]]), np.concatenate([[1], others[~side]])]
+    for s, members in enumerate(groups):
+        n, mean, chol = _stats_from_points(x[members], prior, zeta=zeta)
+        assert n2[s] == n == members.size
+        np.testing.assert_allclose(mean2[s], mean, rtol=1e-10, atol=1e-12)
+        assert logdet2[s] == pytest.approx(_logdet(chol), rel=1e-10)
+    n_all, mean_all, chol_all = _merged_chol(prior, n2, mean2, chol2, zeta=zeta)
+    assert n_all == x.shape[0]
+    n, mean, chol = _stats_from_points(x, prior, zeta=zeta)
+    np.testing.assert_allclose(mean_all, mean, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(chol_all @ chol_all.T, chol @ chol.T, rtol=1e-9)
+    if zeta == 1.0:  # and against the textbook posterior of the union
+        _, shape, df = _posterior(x, prior)
+        kappa = prior.kappa0 + x.shape[0]
+        np.testing.assert_allclose(chol_all @ chol_all.T,
+                                   shape * kappa * df / (kappa + 1), rtol=1e-9)  # fmt: skip

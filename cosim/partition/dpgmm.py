@@ -36,7 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-from scipy.special import gammaln, multigammaln
+from scipy.special import gammaln
+from threadpoolctl import threadpool_limits
 
 Array = NDArray[np.float64]
 MAX_COMPONENTS = 1024  # slots; a new component is not offered once all are in use
@@ -212,7 +213,8 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
     """Sequential allocation of `others` between the components of i and of j.
 
     With `fixed_side` empty the sides are sampled (a split proposal); otherwise
-    they are those given (the reverse move of a merge). Returns (side, log q).
+    they are those given (the reverse move of a merge). Returns (side, log q) and the
+    two sides' final statistics (n, mean, chol, logdet), the side of i first.
     """
     d = x.shape[1]
     n = np.zeros(2, dtype=np.int64)
@@ -241,7 +243,7 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
             side[t] = uniforms[t] < math.exp(la - log_norm)
         log_q += (la if side[t] else lb) - log_norm
         _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0, zeta)
-    return side, log_q
+    return side, log_q, n, mean, chol, logdet
 
 
 # --------------------------------------------------------------- the model
@@ -338,6 +340,13 @@ def _steps_for(prior: NormalWishart, zeta: float, n_max: int) -> Array:
     return gamma_steps(prior.dim, prior.nu0, zeta, n_max) if zeta != 1.0 else np.zeros(0)
 
 
+def _multigamma_ratio(nu: float, nu0: float, d: int) -> float:
+    """log Gamma_d(nu / 2) - log Gamma_d(nu0 / 2): the pi terms cancel. scipy's
+    multigammaln builds a list per call, a tenth of a chain's time in split-merge."""
+    half = 0.5 * np.arange(d)
+    return float(gammaln(0.5 * nu - half).sum() - gammaln(0.5 * nu0 - half).sum())
+
+
 def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart, *,
                         zeta: float = 1.0) -> float:  # fmt: skip
     d = prior.dim
@@ -346,7 +355,7 @@ def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart, *,
     return float(
         -0.5 * m * d * np.log(np.pi) + 0.5 * d * (np.log(prior.kappa0) - np.log(kappa))
         + 0.5 * prior.nu0 * prior.logdet0 - 0.5 * nu * logdet_n
-        + multigammaln(0.5 * nu, d) - multigammaln(0.5 * prior.nu0, d)
+        + _multigamma_ratio(nu, prior.nu0, d)
     )  # fmt: skip
 
 
@@ -364,6 +373,25 @@ def _stats_from_points(points: Array, prior: NormalWishart, *,
         - kappa * np.outer(mean, mean)
     )
     return n, mean, np.linalg.cholesky(0.5 * (psi + psi.T))
+
+
+def _merged_chol(prior: NormalWishart, n: NDArray[np.int64], mean: Array, chol: Array, *,
+                 zeta: float = 1.0) -> tuple[int, Array, Array]:  # fmt: skip
+    """`_stats_from_points` of the union of two components' points, from the two
+    components' statistics alone: each psi_k = psi0 + zeta S_k + kappa0 mu0 mu0^T -
+    kappa_k m_k m_k^T gives its scatter zeta S_k, and the union's is their sum."""
+    total = int(n[0] + n[1])
+    kappa_k = prior.kappa0 + zeta * n.astype(np.float64)
+    kappa = prior.kappa0 + zeta * total
+    prior_term = prior.psi0 + prior.kappa0 * np.outer(prior.mu0, prior.mu0)
+    scatter = sum(
+        chol[k] @ chol[k].T - prior_term + kappa_k[k] * np.outer(mean[k], mean[k])
+        for k in range(2)
+    )
+    sums = kappa_k[:, None] * mean - prior.kappa0 * prior.mu0  # zeta times each side's sum
+    merged_mean = (prior.kappa0 * prior.mu0 + sums.sum(axis=0)) / kappa
+    psi = prior_term + scatter - kappa * np.outer(merged_mean, merged_mean)
+    return total, merged_mean, np.linalg.cholesky(0.5 * (psi + psi.T))
 
 
 def log_marginal(points: Array, prior: NormalWishart, *, zeta: float = 1.0) -> float:
@@ -503,6 +531,14 @@ class DPGMM:
 
     # ------------------------------------------------------------ fitting
     def fit(self, x: Array, *, progress: bool = False) -> DPGMM:
+        """Run the chain on the points `x` (n, d); the last sample's partition is kept."""
+        # One BLAS thread: the sampler's products are small, and on a busy machine
+        # OpenBLAS's threads spin against each other (131 ms against 2 ms for one
+        # 4,000 x 18 scatter, docs/partition.md).
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(x, progress=progress)
+
+    def _fit(self, x: Array, *, progress: bool) -> DPGMM:
         x = np.ascontiguousarray(x, dtype=np.float64)
         self._check(x)
         rng = np.random.default_rng(self.random_state)
@@ -528,8 +564,25 @@ class DPGMM:
         log_s = -math.log(self.cov_shrink)
         self.trace_: list[dict[str, float]] = []
         self.split_merge_accepted_ = 0
+        self._sweeps(x, base, log_s, prior_pred, rng=rng, progress=progress)
+        self._compact()
+        self.labels_ = self._labels.copy()
+        self.n_clusters_ = int(self._active.sum())
+        self.counts_ = self._n[: self.n_clusters_].copy()
+        self.weights_ = self.counts_ / self.counts_.sum()
+        self.means_ = self._mean[: self.n_clusters_].copy()
+        self.covariances_ = np.array(
+            [self._component(k).covariance() for k in range(self.n_clusters_)]
+        )
+        return self
+
+    def _sweeps(self, x: Array, base: Array, log_s: float, prior_pred: Array, *,
+                rng: np.random.Generator, progress: bool) -> None:  # fmt: skip
+        """The chain: each sweep a Gibbs pass, the split-merge moves, then alpha and the
+        prior scale where they are sampled; one row of `trace_` per sweep."""
         from tqdm import tqdm
 
+        zeta = self.likelihood_power
         for sweep in tqdm(range(self.n_sweeps), desc="DPGMM sweeps", disable=not progress):
             kappa0, mu0, chol0, logdet0 = self.prior_.kernel_args()
             ok = _gibbs_sweep(
@@ -557,16 +610,6 @@ class DPGMM:
                 row["cov_shrink"] = math.exp(-log_s)
             row["log_joint"] = self.log_joint()
             self.trace_.append(row)
-        self._compact()
-        self.labels_ = self._labels.copy()
-        self.n_clusters_ = int(self._active.sum())
-        self.counts_ = self._n[: self.n_clusters_].copy()
-        self.weights_ = self.counts_ / self.counts_.sum()
-        self.means_ = self._mean[: self.n_clusters_].copy()
-        self.covariances_ = np.array(
-            [self._component(k).covariance() for k in range(self.n_clusters_)]
-        )
-        return self
 
     @staticmethod
     def _check(x: Array) -> None:
@@ -654,9 +697,10 @@ class DPGMM:
         fixed = np.empty(0, dtype=np.bool_) if same else labels[others] == ki
         kappa0, mu0, chol0, logdet0 = prior.kernel_args()
         zeta = self.likelihood_power
-        side, log_q = _allocate(x, i, j, others, fixed, rng.random(others.size), kappa0,
-                                float(prior.nu0), mu0, chol0, logdet0, zeta,
-                                self._steps)  # fmt: skip
+        side, log_q, n2, mean2, chol2, logdet2 = _allocate(
+            x, i, j, others, fixed, rng.random(others.size), kappa0, float(prior.nu0), mu0,
+            chol0, logdet0, zeta, self._steps,
+        )  # fmt: skip
         with_i = np.concatenate([[i], others[side]])
         with_j = np.concatenate([[j], others[~side]])
         crp = (
@@ -665,9 +709,16 @@ class DPGMM:
             + gammaln(with_j.size)
             - gammaln(members.size)
         )
-        likelihood = (log_marginal(x[with_i], prior, zeta=zeta)
-                      + log_marginal(x[with_j], prior, zeta=zeta))  # fmt: skip
-        split_terms = crp + likelihood - log_marginal(x[members], prior, zeta=zeta)
+        # The marginals come from the allocation's running statistics, not from the
+        # points afresh: that was most of the move's time (a d x n product per side).
+        likelihood = sum(_log_marginal_stats(int(n2[s]), float(logdet2[s]), prior, zeta=zeta)
+                         for s in range(2))  # fmt: skip
+        if same:  # the merged state is component ki as it stands
+            n_all, logdet_all = int(self._n[ki]), float(self._logdet[ki])
+        else:
+            n_all, _, chol_all = _merged_chol(prior, n2, mean2, chol2, zeta=zeta)
+            logdet_all = float(_logdet(chol_all))
+        split_terms = crp + likelihood - _log_marginal_stats(n_all, logdet_all, prior, zeta=zeta)
         log_accept = split_terms - log_q if same else log_q - split_terms
         if math.log(rng.random()) >= log_accept:
             return False
