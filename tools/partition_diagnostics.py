@@ -117,7 +117,7 @@ def main() -> int:
     from cosim.errors import CosimError
     from cosim.partition.baselines import fit_baseline
     from cosim.partition.dpgmm import DPGMM, repeat_ess_power
-    from cosim.partition.evaluate import centre_links, score_partition
+    from cosim.partition.evaluate import centre_links, regions_by_travel_time, score_partition
     from cosim.partition.pipeline import _distances, _embedding, _regions, _trip_ends
     from cosim.paths import TravelTimeOracle
     from cosim.traffic.background import cache_dir
@@ -184,7 +184,8 @@ def main() -> int:
         nearest = np.argmin(d2, axis=1)
         row["nearest_mean"] = scored(nearest, centre_links(embedding, model.means_[used],
                                                            nearest))  # fmt: skip
-        row["travel_rule"] = scored(np.argmin(travel.to_links(centres), axis=0), centres)
+        row["travel_rule"] = scored(regions_by_travel_time(travel, centres, link_region),
+                                    centres)  # fmt: skip
         tt, std = _score_labels(travel, point_links, model.labels_, embedding, model.means_)
         row["labels"] = {"k": model.n_clusters_, "tt_s": tt, "std_s": std,
                          "ari": ari(model.labels_)}  # fmt: skip
@@ -203,9 +204,10 @@ def main() -> int:
             ok = base.status == "ok"
             row[f"{name}_at_k"] = (scored(base.link_region, base.centres) if ok
                                    else {"status": base.status})  # fmt: skip
-            if name == "kmeans":  # the paper's baseline under the travel-time link rule
+            if name == "kmeans" and ok:  # the paper's baseline under the travel-time rule
                 row["kmeans_travel_rule"] = scored(
-                    np.argmin(travel.to_links(base.centres), axis=0), base.centres)
+                    regions_by_travel_time(travel, base.centres, base.link_region),
+                    base.centres)  # fmt: skip
         if not args.no_located:
             only, _ = fit(points[located], seed)
             only_region, _, only_centres = _regions(only, embedding, predictive_rule, travel)

@@ -31,6 +31,16 @@ def centre_links(
     return np.argmin(d2, axis=1).astype(np.int64)
 
 
+def regions_by_travel_time(
+    oracle: TravelTimeOracle, centres: NDArray[np.int64], fallback: NDArray[np.int64]
+) -> NDArray[np.int64]:
+    """Each link's region: the centre it reaches soonest, so that no link is nearer
+    another region's centre than its own; a link that reaches none keeps `fallback`."""
+    to_centre = oracle.to_links(centres)
+    reachable = np.isfinite(to_centre).any(axis=0)
+    return np.where(reachable, np.argmin(to_centre, axis=0), fallback).astype(np.int64)
+
+
 @dataclass(frozen=True)
 class Score:
     mean_tt_to_center_s: float  # over all trip locations

@@ -28,7 +28,7 @@ from cosim.errors import ConfigError, CosimError, NetworkError
 from cosim.graph import LinkGraph
 from cosim.partition.baselines import fit_baseline
 from cosim.partition.dpgmm import DPGMM, repeat_ess_power
-from cosim.partition.evaluate import centre_links, score_partition
+from cosim.partition.evaluate import centre_links, regions_by_travel_time, score_partition
 from cosim.partition.mds import MDS, SweepPoint, dims_sweep, mape, pick_dims, symmetrize
 from cosim.paths import TravelTimeOracle
 
@@ -277,10 +277,8 @@ def _regions(
     centres = centre_links(embedding, model.means_[used], link_region)
     if part.link_rule == "travel_time":
         # The centres stand for their regions' trip ends: each link goes to the one it
-        # reaches soonest, so no link is nearer another region's centre than its own.
-        to_centre = travel.to_links(centres)
-        reachable = np.isfinite(to_centre).any(axis=0)
-        link_region = np.where(reachable, np.argmin(to_centre, axis=0), link_region)
+        # reaches soonest.
+        link_region = regions_by_travel_time(travel, centres, link_region)
     return link_region, used, centres
 
 
