@@ -118,11 +118,14 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
     at_k = {(r["method"], r["space"]): r for r in summary["comparison"] if r["k"] == k}
     ours, kmeans, em = (at_k.get(key, {}) for key in (("dpgmm", "mds"), ("kmeans", "cartesian"),
                                                        ("gmm", "mds")))  # fmt: skip
+    built = {(r["method"], r["space"]): r for r in summary.get("comparison_same_construction", [])}
 
     def versus(key: str, other: dict[str, Any]) -> str:
         a, b = ours.get(key), other.get(key)
         if a is None or b is None:
             return "-"
+        if b == 0:  # one region has no spread to compare with
+            return f"{a:.1f} s vs {b:.1f} s"
         change = 100.0 * (a - b) / b
         return f"{a:.1f} s vs {b:.1f} s ({abs(change):.1f}% {'lower' if change < 0 else 'higher'})"
 
@@ -139,6 +142,16 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
          versus("mean_tt_to_center_s", kmeans)),
         ("the same vs EM-GMM in the MDS space", "-", versus("mean_tt_to_center_s", em)),
         ("per-cluster std vs k-means", "11.82 s vs 16.88 s", versus("std_cluster_tt_s", kmeans)),
+    ]  # fmt: skip
+    if built:
+        how = f"centre {dp.get('centre', 'mean')}, link rule {dp['link_rule']}"
+        rows += [
+            (f"mean travel time vs k-means given the same construction ({how})", "-",
+             versus("mean_tt_to_center_s", built.get(("kmeans", "cartesian"), {}))),
+            ("the same vs EM-GMM in MDS given the same construction", "-",
+             versus("mean_tt_to_center_s", built.get(("gmm", "mds"), {}))),
+        ]  # fmt: skip
+    rows += [
         ("ARI of the regions against the demand's locations", "-",
          f"{dp['ari_regions_vs_locations']:.2f}"),
     ]  # fmt: skip

@@ -132,6 +132,10 @@ class PartitionConfig:
     link_rule: str = "predictive"
     # Where the chain starts: "kmeans" (an over-clustering of 60) or "single" (one component).
     init: str = "kmeans"
+    # Each region's centre: "mean" (the region's link nearest its component's mean in the
+    # MDS space) or "medoid" (its trip-end link the region's trip ends reach soonest on
+    # average, by free-flow travel time).
+    centre: str = "mean"
 
 
 @dataclass(frozen=True)
@@ -195,6 +199,7 @@ _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("traffic", "route_files"): (), ("traffic", "routing_algorithm"): "dijkstra",
     ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
     ("partition", "link_rule"): "predictive", ("partition", "init"): "kmeans",
+    ("partition", "centre"): "mean",
 }
 
 
@@ -231,6 +236,7 @@ _CHOICES = {
     ("partition", "coarsening"): ("none", "ess"),
     ("partition", "link_rule"): ("predictive", "travel_time"),
     ("partition", "init"): ("kmeans", "single"),
+    ("partition", "centre"): ("mean", "medoid"),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

@@ -61,7 +61,8 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
     settings = ["partition.dims=3", "partition.points=400", "partition.sweeps=6",
                 "partition.sweep_links=40", "demand.trips_per_hour=2000",
                 "partition.coarsening=ess", "partition.learn_hyper=true",
-                "partition.link_rule=travel_time", "partition.init=single"]  # fmt: skip
+                "partition.link_rule=travel_time", "partition.init=single",
+                "partition.centre=medoid"]  # fmt: skip
     config = load_config(None, settings)
     result = run_partition(config, network=small_town / "network.net.xml.gz", comparison_k=[5])
     dp = result.summary["dpgmm"]
@@ -80,8 +81,19 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
     reachable = np.isfinite(to_centre).any(axis=0)
     assert np.all(own[reachable] <= to_centre.min(axis=0)[reachable])
     assert np.all(to_centre[np.arange(result.centres.size), result.centres] == 0)
+    # Medoid centres sit on trip-end links, and the baselines were given the same steps.
+    assert np.isin(result.centres, links).all() and dp["centre"] == "medoid"
+    built = result.summary["comparison_same_construction"]
+    assert {(r["method"], r["space"], r["k"]) for r in built} == {
+        ("kmeans", "cartesian", dp["n_clusters"]), ("gmm", "mds", dp["n_clusters"])}
+    assert all(r["mean_tt_to_center_s"] > 0 for r in built)
+    from cosim.cli import _paper_table
+
+    table = _paper_table(result.summary)
+    assert len(table) == 10 and "given the same construction (centre medoid" in table[7]
     # The defaults leave run ids as they were: these keys are hashed only when set.
     assert load_config(None, []).run_id() == load_config(
         None, ["partition.coarsening=none", "partition.learn_hyper=false",
-               "partition.link_rule=predictive", "partition.init=kmeans"]).run_id()  # fmt: skip
+               "partition.link_rule=predictive", "partition.init=kmeans",
+               "partition.centre=mean"]).run_id()  # fmt: skip
     assert load_config(None, []).run_id() != config.run_id()

@@ -135,7 +135,7 @@ def main() -> int:
         print(f"partition_diagnostics: error: {exc}", file=sys.stderr)
         return 2
     travel = TravelTimeOracle(graph)
-    predictive_rule = dataclasses.replace(part, link_rule="predictive")
+    predictive_rule = dataclasses.replace(part, link_rule="predictive", centre="mean")
     located = truth != DIFFUSE
     points = embedding[point_links]
     try:
@@ -173,7 +173,8 @@ def main() -> int:
     for i in range(args.chains):
         seed = part.seed + i
         model, fit_s = fit(points, seed)
-        link_region, used, centres = _regions(model, embedding, predictive_rule, travel)
+        link_region, used, centres = _regions(model, embedding, predictive_rule, travel,
+                                              point_links)
         k = int(used.size)
         row: dict[str, Any] = {"seed": seed, "fit_s": round(fit_s, 1),
                                "components": model.n_clusters_, "trace": model.trace_}  # fmt: skip
@@ -210,7 +211,8 @@ def main() -> int:
                     base.centres)  # fmt: skip
         if not args.no_located:
             only, _ = fit(points[located], seed)
-            only_region, _, only_centres = _regions(only, embedding, predictive_rule, travel)
+            only_region, _, only_centres = _regions(only, embedding, predictive_rule, travel,
+                                                     point_links[located])
             row["located"] = scored(only_region, only_centres)
         chains.append(row)
         print(f"chain {i}: K {k} ({model.n_clusters_} components), "

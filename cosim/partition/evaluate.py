@@ -41,6 +41,42 @@ def regions_by_travel_time(
     return np.where(reachable, np.argmin(to_centre, axis=0), fallback).astype(np.int64)
 
 
+def network_medoids(
+    oracle: TravelTimeOracle, point_links: NDArray[np.int64], link_region: NDArray[np.int64],
+    centres: NDArray[np.int64],
+) -> NDArray[np.int64]:
+    """Each region's medoid: of the links its trip ends lie on, the one they reach
+    soonest on average. A region without trip ends keeps its centre from `centres`."""
+    regions = link_region[point_links]
+    medoids = np.asarray(centres, np.int64).copy()
+    for k in range(medoids.size):
+        ends = point_links[regions == k]
+        cand = np.unique(ends)
+        if cand.size == 0:
+            continue
+        # One reverse search per candidate, stopped once the region's own links are
+        # settled: regions are local, so most searches end long before the network does.
+        to_cand = oracle.to_links_within(cand, np.inf, [cand] * cand.size)
+        mean_s = to_cand[:, ends].mean(axis=1)
+        medoids[k] = cand[int(np.argmin(mean_s))]
+    return medoids
+
+
+def construct_regions(
+    oracle: TravelTimeOracle, point_links: NDArray[np.int64], link_region: NDArray[np.int64],
+    centres: NDArray[np.int64], *, centre: str, link_rule: str,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """A grouping's final regions and centres under `partition.centre` and
+    `partition.link_rule`: the medoid moves the centres first, then the travel-time
+    rule gives each link to the centre it reaches soonest. The same steps serve any
+    grouping, so that a baseline can be given the same construction."""
+    if centre == "medoid":
+        centres = network_medoids(oracle, point_links, link_region, centres)
+    if link_rule == "travel_time":
+        link_region = regions_by_travel_time(oracle, centres, link_region)
+    return link_region, centres
+
+
 @dataclass(frozen=True)
 class Score:
     mean_tt_to_center_s: float  # over all trip locations

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from cosim._io import (
@@ -28,7 +29,7 @@ from cosim.errors import ConfigError, CosimError, NetworkError
 from cosim.graph import LinkGraph
 from cosim.partition.baselines import fit_baseline
 from cosim.partition.dpgmm import DPGMM, repeat_ess_power
-from cosim.partition.evaluate import centre_links, regions_by_travel_time, score_partition
+from cosim.partition.evaluate import centre_links, construct_regions, score_partition
 from cosim.partition.mds import MDS, SweepPoint, dims_sweep, mape, pick_dims, symmetrize
 from cosim.paths import TravelTimeOracle
 
@@ -131,7 +132,7 @@ def run_partition(
 
     t = stage("regions")
     travel = TravelTimeOracle(graph)
-    link_region, used, centres = _regions(model, embedding, part, travel)
+    link_region, used, centres = _regions(model, embedding, part, travel, point_links)
     seconds["regions"] = time.perf_counter() - t
     bar.update()
 
@@ -146,20 +147,14 @@ def run_partition(
     per_cluster = {"dpgmm/mds": dp_score.per_cluster_s}
     cartesian = graph.midpoints_m
     spaces = {"mds": embedding, "cartesian": cartesian}
-    for k in sorted({k for k in comparison_k if k < point_links.size // 10} | {k_dp}):
-        for method, space in (("gmm", "mds"), ("kmeans", "cartesian"), ("gmm", "cartesian")):
-            coords = spaces[space]
-            fit = fit_baseline(method, coords[point_links], coords, k, random_state=part.seed)
-            row: dict[str, Any] = {"method": method, "space": space, "k": k, "status": fit.status}
-            if fit.status == "ok":
-                score = score_partition(travel, point_links, fit.link_region, fit.centres)
-                row |= {"mean_tt_to_center_s": score.mean_tt_to_center_s,
-                        "std_cluster_tt_s": score.std_cluster_tt_s}  # fmt: skip
-                if k == k_dp:
-                    per_cluster[f"{method}/{space}"] = score.per_cluster_s
-            else:
-                row |= {"mean_tt_to_center_s": None, "std_cluster_tt_s": None}
-            comparison.append(row)
+    ks = sorted({k for k in comparison_k if k < point_links.size // 10} | {k_dp})
+    # One BLAS thread for the baselines, as for the DPGMM: on a busy machine one EM fit
+    # at k = 38 on 8,000 x 18 points took 8-32 s on OpenBLAS's two threads, 0.6 s on one.
+    with threadpool_limits(limits=1, user_api="blas"):
+        rows, baseline_clusters, same_construction = _baselines(
+            part, travel, point_links, spaces, ks, k_dp=k_dp)
+    comparison += rows
+    per_cluster |= baseline_clusters
     seconds["comparison"] = time.perf_counter() - t
     bar.update()
     bar.close()
@@ -183,7 +178,7 @@ def run_partition(
             "seconds": round(seconds["dpgmm"], 2), "alpha": part.alpha,
             "cov_shrink": part.cov_shrink, "min_region_points": part.min_region_points,
             "coarsening": part.coarsening, "likelihood_power": model.likelihood_power,
-            "learn_hyper": part.learn_hyper, "link_rule": part.link_rule,
+            "learn_hyper": part.learn_hyper, "link_rule": part.link_rule, "centre": part.centre,
             "posterior_k": posterior_k(model.trace_),
             "split_merge_accepted": model.split_merge_accepted_,
             "trace": model.trace_,
@@ -197,11 +192,53 @@ def run_partition(
             ),
         },
         "comparison": comparison,
+        # The baselines at K under the DPGMM's centre and link rule (empty when those
+        # are the baselines' own: centres nearest the mean, each method's own links).
+        "comparison_same_construction": same_construction,
         "seconds": {k: round(v, 2) for k, v in seconds.items()},
     }  # fmt: skip
     return PartitionResult(
         graph, summary, link_region, centres, sweep, comparison, per_cluster, seconds
     )
+
+
+def _baselines(
+    part: Any, travel: TravelTimeOracle, point_links: NDArray[np.int64],
+    spaces: dict[str, NDArray[np.float64]], ks: Sequence[int], *, k_dp: int,
+) -> tuple[list[dict[str, Any]], dict[str, NDArray[np.float64]], list[dict[str, Any]]]:
+    """The baselines' comparison rows at each k, their per-cluster times at the DPGMM's
+    K, and their rows at K under the DPGMM's centre and link rule (`_paper_table`)."""
+    # A construction beyond the baselines' own (medoid centres, the travel-time rule) is
+    # also given to them at the DPGMM's K, so that the margin it earns is not the mixture's.
+    constructed = part.centre != "mean" or part.link_rule != "predictive"
+    rows: list[dict[str, Any]] = []
+    per_cluster: dict[str, NDArray[np.float64]] = {}
+    same_construction: list[dict[str, Any]] = []
+    for k in ks:
+        for method, space in (("gmm", "mds"), ("kmeans", "cartesian"), ("gmm", "cartesian")):
+            coords = spaces[space]
+            fit = fit_baseline(method, coords[point_links], coords, k, random_state=part.seed)
+            row: dict[str, Any] = {"method": method, "space": space, "k": k, "status": fit.status,
+                                   "mean_tt_to_center_s": None, "std_cluster_tt_s": None}
+            rows.append(row)
+            if fit.status != "ok":
+                continue
+            score = score_partition(travel, point_links, fit.link_region, fit.centres)
+            row |= {"mean_tt_to_center_s": score.mean_tt_to_center_s,
+                    "std_cluster_tt_s": score.std_cluster_tt_s}  # fmt: skip
+            if k != k_dp:
+                continue
+            per_cluster[f"{method}/{space}"] = score.per_cluster_s
+            if constructed and (method, space) != ("gmm", "cartesian"):
+                regions_k, centres_k = construct_regions(
+                    travel, point_links, fit.link_region, fit.centres,
+                    centre=part.centre, link_rule=part.link_rule)  # fmt: skip
+                built = score_partition(travel, point_links, regions_k, centres_k)
+                same_construction.append(
+                    {"method": method, "space": space, "k": k, "status": "ok",
+                     "mean_tt_to_center_s": built.mean_tt_to_center_s,
+                     "std_cluster_tt_s": built.std_cluster_tt_s})  # fmt: skip
+    return rows, per_cluster, same_construction
 
 
 def check_partition_input(config: Config, graph: LinkGraph, net_path: Path) -> None:
@@ -261,10 +298,11 @@ def posterior_k(trace: Sequence[dict[str, float]]) -> dict[str, float]:
 
 
 def _regions(
-    model: DPGMM, embedding: NDArray[Any], part: Any, travel: TravelTimeOracle
+    model: DPGMM, embedding: NDArray[Any], part: Any, travel: TravelTimeOracle,
+    point_links: NDArray[np.int64],
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """Every link's region (0..K-1), the components that became regions, and each
-    region's centre link."""
+    region's centre link (`point_links`: the trip ends' links, for the medoid)."""
     # A component holding a handful of outlying trip ends would claim links as a region of
     # its own and count towards K; such components take no part in the region assignment.
     log_pred = model.log_predictive(embedding)
@@ -275,10 +313,10 @@ def _regions(
     used = np.unique(link_region)
     link_region = np.searchsorted(used, link_region)  # regions without links are dropped
     centres = centre_links(embedding, model.means_[used], link_region)
-    if part.link_rule == "travel_time":
-        # The centres stand for their regions' trip ends: each link goes to the one it
-        # reaches soonest.
-        link_region = regions_by_travel_time(travel, centres, link_region)
+    # The centres stand for their regions' trip ends: the medoid is where they meet
+    # soonest, and the travel-time rule gives each link the centre it reaches soonest.
+    link_region, centres = construct_regions(travel, point_links, link_region, centres,
+                                             centre=part.centre, link_rule=part.link_rule)
     return link_region, used, centres
 
 
@@ -306,7 +344,7 @@ def link_regions(
     bar.set_description("regions: DPGMM")
     point_links, _ = _trip_ends(config, graph)
     model = _fit_dpgmm(part, embedding[point_links])
-    regions, _, _ = _regions(model, embedding, part, TravelTimeOracle(graph))
+    regions, _, _ = _regions(model, embedding, part, TravelTimeOracle(graph), point_links)
     bar.update()
     bar.close()
     return _cached(path, lambda: regions.astype(np.int64))
