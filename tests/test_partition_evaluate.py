@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import networkx as nx
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -10,6 +9,7 @@ from hypothesis import strategies as st
 from cosim.graph import LinkGraph
 from cosim.partition.evaluate import construct_regions, network_medoids
 from cosim.paths import TravelTimeOracle
+from tests.test_paths import _reference  # networkx all-pairs: t[a, b] from a to b
 
 
 @st.composite
@@ -30,20 +30,6 @@ def grouped_graphs(draw: st.DrawFn) -> tuple[LinkGraph, np.ndarray, np.ndarray, 
     return graph, link_region, ends, k
 
 
-def _times_to(graph: LinkGraph) -> np.ndarray:
-    """t[a, b]: the time from the end of link a to the end of link b (networkx)."""
-    link_time = graph.length_m / graph.speed_limit_mps
-    g = nx.DiGraph()
-    g.add_nodes_from(range(graph.n_links))
-    for a, b in zip(graph.tails.tolist(), graph.indices.tolist(), strict=True):
-        g.add_edge(a, b, weight=float(link_time[b]))
-    t = np.full((graph.n_links, graph.n_links), np.inf)
-    for a, lengths in nx.all_pairs_dijkstra_path_length(g):
-        for b, d in lengths.items():
-            t[a, b] = d
-    return t
-
-
 @settings(max_examples=40, deadline=None)
 @given(grouped_graphs())
 def test_medoids_are_the_trip_end_links_reached_soonest_on_average(
@@ -52,7 +38,7 @@ def test_medoids_are_the_trip_end_links_reached_soonest_on_average(
     graph, link_region, ends, k = case
     centres = np.arange(k, dtype=np.int64)  # stand-ins, kept where a region has no ends
     medoids = network_medoids(TravelTimeOracle(graph), ends, link_region, centres)
-    t = _times_to(graph)
+    t = _reference(graph)
     for r in range(k):
         own = ends[link_region[ends] == r]
         if own.size == 0:
@@ -74,7 +60,7 @@ def test_the_constructed_regions_hold_each_link_nearest_its_centre(
     regions, built = construct_regions(oracle, ends, link_region, centres, centre="medoid",
                                        link_rule="travel_time")  # fmt: skip
     np.testing.assert_array_equal(built, network_medoids(oracle, ends, link_region, centres))
-    t = _times_to(graph)
+    t = _reference(graph)
     own = t[np.arange(graph.n_links), built[regions]]
     np.testing.assert_allclose(own, t[:, built].min(axis=1))
     # The baselines' own construction changes nothing.
