@@ -26,11 +26,15 @@ def _direct_objective(x: np.ndarray, d: np.ndarray, p: float) -> float:
     return num / den
 
 
-@pytest.mark.parametrize("p", [1.0, 2.0, 3.0])
-def test_objective_and_gradient_against_direct_evaluation(p: float) -> None:
+@pytest.mark.parametrize(("p", "symmetric"), [(1.0, True), (2.0, True), (2.0, False), (3.0, True)])
+def test_objective_and_gradient_against_direct_evaluation(p: float, symmetric: bool) -> None:
+    # At p = 2 the objective is expanded algebraically (T X only); an asymmetric
+    # target checks that the expansion still sums over ordered pairs.
     rng = np.random.default_rng(1)
     n, m = 12, 3
-    d = symmetrize(rng.uniform(1, 5, (n, n)) * (1 - np.eye(n))).astype(np.float64)
+    d = rng.uniform(1, 5, (n, n)) * (1 - np.eye(n))
+    if symmetric:
+        d = symmetrize(d).astype(np.float64)
     x = rng.normal(size=(n, m))
     value, grad = objective(x, d, p)
     assert value == pytest.approx(_direct_objective(x, d, p), rel=1e-10)

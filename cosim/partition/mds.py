@@ -10,13 +10,15 @@ eq. 3-4. Eq. 3 is read as the usual double centering of the *squared*
 distances, B = -1/2 J D^2 J, whose top eigenvectors (scipy's eigsh, not a
 full decomposition) give X = U sqrt(Lambda).
 
-For p = 2, |x_i - x_j|^2 = r_i + r_j - 2 x_i.x_j, so the residual matrix and
-the gradient are two matrix products: one objective evaluation on 7,500
-links is a fraction of a second.
+For p = 2, |x_i - x_j|^2 = r_i + r_j - 2 x_i.x_j with r_i = |x_i|^2, so the
+objective expands into terms that need the n x n target only through T X
+(`_QuadraticStress`): one matrix product per evaluation, and no n x n
+temporaries. Other p build the residual matrix.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +45,11 @@ def symmetrize(distances: Matrix) -> NDArray[np.float32]:
 
 def classical_mds(distances: Matrix, n_components: int) -> NDArray[np.float64]:
     """Classical MDS start (eq. 3-4): top eigenvectors of -1/2 J D^2 J via eigsh."""
-    d2 = np.square(np.asarray(distances, dtype=np.float64))
+    return _classical_from_squared(np.square(np.asarray(distances, dtype=np.float64)), n_components)
+
+
+def _classical_from_squared(d2: NDArray[np.float64], n_components: int) -> NDArray[np.float64]:
+    """Classical MDS from the squared distances (the fit shares them with eq. 1 at p = 2)."""
     n = d2.shape[0]
     row_mean = d2.mean(axis=1)
     grand = row_mean.mean()
@@ -69,8 +75,57 @@ def objective(
 ) -> tuple[float, NDArray[np.float64]]:
     """Eq. 1 and its gradient with respect to X, summed over all ordered pairs."""
     d = np.asarray(distances)
+    if p == 2:
+        target = np.square(d, dtype=np.float64)
+        return _QuadraticStress(target)(np.asarray(x, dtype=np.float64))
     target = d**p if p != 1 else d
     return _objective(x, target, float(np.sum(np.square(target, dtype=np.float64))), p)
+
+
+class _QuadraticStress:
+    """Eq. 1 at p = 2 and its gradient, from one n x n by n x m product per call.
+
+    With E_ij = r_i + r_j - 2 x_i.x_j, the numerator sum (T - E)^2 is
+    |T|^2 - 2 <T, E> + |E|^2. Over a symmetric T, <T, E> = 2 r.t - 2 <X, T X>
+    (t the row sums of T), and |E|^2 and E X reduce to m x m sums, so only
+    T X touches the n x n target. The profile of the old residual-matrix
+    evaluation was its n x n passes, not its products. All in float64: the
+    three terms are each about |T|^2 and the objective is a few thousandths
+    of it, so float32 would leave the line search a noisy value.
+    """
+
+    def __init__(self, target: NDArray[np.float64]) -> None:
+        sq_sum = float(np.einsum("ij,ij->", target, target))  # the denominator, as given
+        if not np.array_equal(target, target.T):
+            # sum (T - E)^2 = |T|^2 - 2 <T, E> + |E|^2 holds for any T, and <T, E> only
+            # sees T's symmetric part (E is symmetric); T X needs it symmetric.
+            target = 0.5 * (target + target.T)
+        self.target = target
+        self.row_sums = target.sum(axis=1)
+        self.sq_sum = sq_sum
+
+    def __call__(self, x: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        n = x.shape[0]
+        tx = self.target @ x  # the only O(n^2 m) step
+        r = np.einsum("ij,ij->i", x, x)
+        total_r = float(r.sum())
+        s = x.sum(axis=0)
+        gram = x.T @ x
+        xs = x @ s
+        t = self.row_sums
+        cross = 2.0 * float(r @ t) - 2.0 * float(np.einsum("ij,ij->", x, tx))  # <T, E>
+        # |E|^2 = 2n sum r^2 + 2 (sum r)^2 - 8 r.(X s) + 4 |X'X|^2
+        e_sq = 2.0 * n * float(r @ r) + 2.0 * total_r**2 - 8.0 * float(r @ xs)
+        e_sq += 4.0 * float(np.einsum("ij,ij->", gram, gram))
+        value = (self.sq_sum - 2.0 * cross + e_sq) / self.sq_sum
+        e_rows = n * r + total_r - 2.0 * xs  # E 1
+        ex = np.outer(r, s) + (x.T @ r)[None, :] - 2.0 * (x @ gram)  # E X
+        # dJ/dX = -8 (diag(W 1) X - W X) / |T|^2 with W = T - E
+        grad = (e_rows - t)[:, None] * x
+        grad += tx
+        grad -= ex
+        grad *= 8.0 / self.sq_sum
+        return value, grad
 
 
 def _objective(
@@ -163,21 +218,33 @@ class MDS:
                 "distance matrix has unreachable pairs: the network is not strongly connected"
             )
         off = d[~np.eye(n, dtype=bool)]
-        if off.max() <= 0:
+        off_max = off.max()
+        if off_max <= 0:
             raise ValueError("all points are identical: every distance is zero")
         if self.p < 1:
             raise ValueError("p must be >= 1")
-        scale = float(off.max())
-        unit = d / scale  # conditioning: the optimizer works on distances in [0, 1]
-        start = classical_mds(unit, self.n_components)
+        del off
+        scale = float(off_max)
+        # conditioning: the optimizer works on distances in [0, 1]
+        squared = np.square(d, dtype=np.float64)
+        squared *= 1.0 / scale**2
+        start = _classical_from_squared(squared, self.n_components)
         shape = start.shape
         history: list[float] = []
+        evaluate: Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]]
+        if self.p == 2:
+            evaluate = _QuadraticStress(squared)
+        else:
+            del squared
+            unit = d / scale
+            target = unit**self.p if self.p != 1 else unit
+            denom = float(np.sum(np.square(target, dtype=np.float64)))
 
-        target = unit**self.p if self.p != 1 else unit
-        denom = float(np.sum(np.square(target, dtype=np.float64)))
+            def evaluate(x: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+                return _objective(x, target, denom, self.p)
 
         def fun(flat: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
-            value, grad = _objective(flat.reshape(shape), target, denom, self.p)
+            value, grad = evaluate(flat.reshape(shape))
             history.append(value)
             return value, grad.ravel()
 
