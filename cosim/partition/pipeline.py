@@ -38,7 +38,7 @@ COMPARISON_K = [5, 10, 15, 20, 25, 30, 35, 40, 50]
 MAPE_PAIRS = 1_000_000
 # Part of every cache key: bump it when a change to the shortest paths, the dims sweep or
 # the MDS would change what they compute, so that stale caches are not read back.
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: eq. 1 at p = 2 evaluated in float64 by its expansion
 
 
 @dataclass
