@@ -121,21 +121,24 @@ class PartitionConfig:
     cov_shrink: float = 20.0
     # Components with fewer trip ends than this are sampler leftovers, not regions.
     min_region_points: int = 20
+    # The five keys below make the partition of docs/partition.md. Their values before it
+    # ("none", false, "predictive", "kmeans", "mean") are left out of the run id, so a
+    # study that sets them keeps the ids of the runs made with them.
     # "ess": each trip end's likelihood raised to n_eff / n, the trip ends' effective
-    # sample size over the links they share (a coarsened posterior; docs/partition.md).
-    coarsening: str = "none"
+    # sample size over the links they share (a coarsened posterior); "none": untempered.
+    coarsening: str = "ess"
     # Draw the concentration (Gamma(1, 1) prior) and the prior scale (log-uniform) with
     # the labels; alpha and cov_shrink are then only where the chain starts.
-    learn_hyper: bool = False
+    learn_hyper: bool = True
     # Each link's region: "predictive" (the component of highest posterior predictive)
     # or "travel_time" (the region centre it reaches soonest).
-    link_rule: str = "predictive"
+    link_rule: str = "travel_time"
     # Where the chain starts: "kmeans" (an over-clustering of 60) or "single" (one component).
-    init: str = "kmeans"
+    init: str = "single"
     # Each region's centre: "mean" (the region's link nearest its component's mean in the
     # MDS space) or "medoid" (its trip-end link the region's trip ends reach soonest on
     # average, by free-flow travel time).
-    centre: str = "mean"
+    centre: str = "medoid"
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,8 @@ def test_partition_of_the_small_town(small_town: Path, tmp_path: Path) -> None:
         assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert "DPGMM: K =" in result.stdout
     table = [line for line in result.stdout.splitlines() if line.startswith("| ")]
-    assert table[0] == "|  | paper | ours |" and len(table) == 8
+    # The defaults' medoid centres add the baselines given the same construction: 10 rows.
+    assert table[0] == "|  | paper | ours |" and len(table) == 10
     k_row = next(line for line in table if line.startswith("| K (regions)"))
     assert f"| {summary['dpgmm']['n_clusters']} (" in k_row
     assert -1 <= summary["dpgmm"]["ari_regions_vs_locations"] <= 1
@@ -91,9 +92,12 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
 
     table = _paper_table(result.summary)
     assert len(table) == 10 and "given the same construction (centre medoid" in table[7]
-    # The defaults leave run ids as they were: these keys are hashed only when set.
-    assert load_config(None, []).run_id() == load_config(
-        None, ["partition.coarsening=none", "partition.learn_hyper=false",
-               "partition.link_rule=predictive", "partition.init=kmeans",
-               "partition.centre=mean"]).run_id()  # fmt: skip
-    assert load_config(None, []).run_id() != config.run_id()
+    # The values from before these keys existed are left out of the run id (so runs made
+    # then keep their ids); today's defaults are not.
+    earlier = load_config(None, ["partition.coarsening=none", "partition.learn_hyper=false",
+                                 "partition.link_rule=predictive", "partition.init=kmeans",
+                                 "partition.centre=mean"])  # fmt: skip
+    new_keys = {"coarsening", "learn_hyper", "link_rule", "init", "centre"}
+    assert not new_keys & earlier.hashed_dict()["partition"].keys()
+    assert new_keys <= load_config(None, []).hashed_dict()["partition"].keys()
+    assert load_config(None, []).run_id() != earlier.run_id()

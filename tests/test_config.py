@@ -53,7 +53,12 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
         "afb25f379f0c": ["traffic.background_scale=0.0", "dispatch.policy=reactive",
                          "dispatch.travel_times=static", "sim.seed=0", "demand.seed=0"],
     }  # fmt: skip
+    # The study pins the partition it ran with (studies/congestion.toml).
+    earlier_partition = ["partition.coarsening=none", "partition.learn_hyper=false",
+                         "partition.link_rule=predictive", "partition.init=kmeans",
+                         "partition.centre=mean"]  # fmt: skip
     for run_id, sets in committed.items():
+        sets = [*sets, *earlier_partition]
         assert load_config(None, sets).run_id() == run_id
         astar = load_config(None, [*sets, "traffic.routing_algorithm=astar"])
         assert astar.run_id() != run_id

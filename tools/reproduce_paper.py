@@ -77,6 +77,13 @@ NOTES: dict[str, str] = {
 
 
 PARTITION_KEYS = ("mape", "k", "tt_dp", "tt_km", "std_dp", "std_km")
+# The sweep's runs were made with the partition as it was before docs/partition.md's
+# settings became the defaults; these keep them (and their run ids) the sweep's. The
+# partition rows of the table are today's. A --set of the same key wins.
+EARLIER_PARTITION = {
+    "partition.coarsening": "none", "partition.learn_hyper": "false",
+    "partition.link_rule": "predictive", "partition.init": "kmeans", "partition.centre": "mean",
+}  # fmt: skip
 
 
 def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
@@ -86,8 +93,11 @@ def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
     from cosim.partition.pipeline import run_partition
 
     kept: dict[str, Any] = json.loads(cache.read_text()) if cache.is_file() else {}
-    if kept.get("sets") != sets:
-        kept = {"sets": sets, "seeds": {}}
+    # Rows made under other partition settings (other --set, or other defaults) are stale.
+    settings = load_config(None, sets).hashed_dict()["partition"]
+    settings.pop("seed", None)
+    if kept.get("sets") != sets or kept.get("partition") != settings:
+        kept = {"sets": sets, "partition": settings, "seeds": {}}
     for seed in seeds:
         if str(seed) in kept["seeds"]:
             continue
@@ -110,7 +120,9 @@ def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
 
 def _sweep_file(path: Path, seeds: Sequence[int], w_r: Sequence[float], fleets: Sequence[int],
                 sets: list[str]) -> Path:  # fmt: skip
-    fixed = "\n".join(f'"{k}" = {_literal(v)}' for k, v in (s.split("=", 1) for s in sets))
+    pairs = dict(s.split("=", 1) for s in sets)
+    pairs = {**{k: v for k, v in EARLIER_PARTITION.items() if k not in pairs}, **pairs}
+    fixed = "\n".join(f'"{k}" = {_literal(v)}' for k, v in pairs.items())
     positive = [float(w) for w in w_r if w != 0]
     text = f"""seeds = {list(seeds)}
 [set]
