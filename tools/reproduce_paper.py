@@ -50,17 +50,18 @@ PAPER = {
     "served": 1.0, "ontime_static": 0.87, "wait_change": 0.12,
 }  # fmt: skip
 # A word on why ours differs, per row; written after looking at the results
-# (results/reference/paper.md, 2026-12-17).
+# (results/reference/paper.md, 2026-12-17; the partition's on 2026-12-18).
 _WEAK = ("at the default w_r = 1 dpgmm plans nearly as reactive does (the difference is "
          "within its interval); the w_r table shows the paper's direction from w_r = 20 "
          "to 100 at 900 taxis")  # fmt: skip
 NOTES: dict[str, str] = {
     "mape": "the paper's objective (p = 2, 18 dims) on our network: it matches",
-    "k": "more regions than the paper's: K follows the prior's covariance scale "
-         "(partition.cov_shrink = 20) more than the data (issue 13)",
-    "tt": "the DPGMM's regions are about as tight as k-means' at its K; EM-GMM in the same "
-          "MDS space does beat k-means (issue 13), so the loss is in the sampler's regions, "
-          "not in the embedding",
+    "k": "fewer regions than the paper's: K of the coarsened posterior (each trip end "
+         "weighs n_eff / n), concentration and prior scale drawn with the labels "
+         "(docs/partition.md)",
+    "tt": "regions built around medoid centres by travel time; given the same construction "
+          "k-means' groups score lower still (docs/partition.md), so the margin is the "
+          "construction's, not the mixture's",
     "std": "seconds on another network; as in the paper, the DPGMM's regions are more "
            "even than k-means'",
     **{f"{key}{mode}": _WEAK for mode in ("static", "predictive")
@@ -289,7 +290,10 @@ def main() -> int:
     lines = ["# The paper, side by side", "",
              f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over the "
              "seeds complete (n); a difference between policies is paired by seed. Made by "
-             f"`python tools/reproduce_paper.py` (sweep in `{where}`).", "",
+             f"`python tools/reproduce_paper.py` (sweep in `{where}`). The partition rows "
+             "are today's partition; the sweep's `dpgmm` runs were made with the partition "
+             "before docs/partition.md's settings became the defaults, which the sweep pins.",
+             "",
              "| figure | paper | ours | difference | n | why |",
              "|---|---|---|---|---|---|"]  # fmt: skip
 
