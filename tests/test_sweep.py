@@ -532,6 +532,7 @@ def test_stopping_a_sweep_signals_only_its_own_runs(
     is left alone and the file goes; a live run named by its file gets the SIGINT."""
     import subprocess
     import sys
+    import time
 
     import cosim.sweep as sweep_module
     from cosim.sweep import _stop_runs
@@ -545,6 +546,13 @@ def test_stopping_a_sweep_signals_only_its_own_runs(
     # Only a sweep in the background signals its runs itself (pytest -s in a terminal).
     monkeypatch.setattr(sweep_module, "_foreground", lambda: False)
     try:
+        # Until the child has exec'd, /proc shows pytest's command line: on a loaded
+        # machine _stop_runs could read that and rightly take the file as stale.
+        cmdline = Path(f"/proc/{ours.pid}/cmdline")
+        for _ in range(200):
+            if not cmdline.exists() or b"cosim.cli" in cmdline.read_bytes():
+                break
+            time.sleep(0.05)
         (logs / "feedbeef.pid").write_text(str(other.pid))
         (logs / "0123abcd.pid").write_text(str(ours.pid))
         assert _stop_runs(tmp_path, grace_s=20) == {"0123abcd"}
