@@ -291,7 +291,7 @@ def main() -> int:
              f"Seeds {args.seeds}; ours: mean ± half-width of the 95% t-interval over the "
              "seeds complete (n); a difference between policies is paired by seed. Made by "
              f"`python tools/reproduce_paper.py` (sweep in `{where}`). The partition rows "
-             "are today's partition; the sweep's `dpgmm` runs were made with the partition "
+             "use today's defaults; the sweep's `dpgmm` runs were made with the partition "
              "before docs/partition.md's settings became the defaults, which the sweep pins.",
              "",
              "| figure | paper | ours | difference | n | why |",

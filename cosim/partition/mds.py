@@ -88,10 +88,10 @@ class _QuadraticStress:
     With E_ij = r_i + r_j - 2 x_i.x_j, the numerator sum (T - E)^2 is
     |T|^2 - 2 <T, E> + |E|^2. Over a symmetric T, <T, E> = 2 r.t - 2 <X, T X>
     (t the row sums of T), and |E|^2 and E X reduce to m x m sums, so only
-    T X touches the n x n target. The profile of the old residual-matrix
-    evaluation was its n x n passes, not its products. All in float64: the
-    three terms are each about |T|^2 and the objective is a few thousandths
-    of it, so float32 would leave the line search a noisy value.
+    T X touches the n x n target (at n = 4,000 on one BLAS thread, 0.063 s
+    against 0.223 s for building the residual matrix; docs/partition.md). All
+    in float64: the three terms are each about |T|^2 and the objective is a
+    few thousandths of it, so float32 would leave the line search a noisy value.
     """
 
     def __init__(self, target: NDArray[np.float64]) -> None:
