@@ -206,6 +206,11 @@ _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
 }
 
 
+def earlier_values(section: str) -> dict[str, Any]:
+    """The keys of `section` added later, at the values runs had before they existed."""
+    return {key: value for (sec, key), value in _UNHASHED_WHEN.items() if sec == section}
+
+
 def _absolute(section: str, key: str, value: Any, base: Path) -> Any:
     if (section, key) not in _PATH_KEYS:
         return value

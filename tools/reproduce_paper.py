@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from cosim._io import ensure_output_dir, write_text_atomic
-from cosim.config import load_config
+from cosim.config import earlier_values, load_config
 from cosim.report import Estimate, estimate, number
 from cosim.sweep import SWEEP_CSV, load_sweep, read_sweep_csv, run_dir_of, run_sweep
 
@@ -81,10 +81,8 @@ PARTITION_KEYS = ("mape", "k", "tt_dp", "tt_km", "std_dp", "std_km")
 # The sweep's runs were made with the partition as it was before docs/partition.md's
 # settings became the defaults; these keep them (and their run ids) the sweep's. The
 # partition rows of the table are today's. A --set of the same key wins.
-EARLIER_PARTITION = {
-    "partition.coarsening": "none", "partition.learn_hyper": "false",
-    "partition.link_rule": "predictive", "partition.init": "kmeans", "partition.centre": "mean",
-}  # fmt: skip
+EARLIER_PARTITION = {f"partition.{key}": value if isinstance(value, str) else json.dumps(value)
+                     for key, value in earlier_values("partition").items()}  # fmt: skip
 
 
 def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
