@@ -117,6 +117,10 @@ class PartitionConfig:
     sweep_links: int = 1000  # links of the dims sweep (MAPE vs dims on a random subset)
     alpha: float = 1.0  # the DPGMM's concentration
     sweeps: int = 30
+    # Split-merge proposals after each Gibbs sweep. The sampler made 150 before this key
+    # existed (that value stays out of the run id); 50 gave regions as good in half the
+    # time (docs/partition.md).
+    split_merge: int = 50
     # Prior mean of a component's covariance = the trip ends' covariance / cov_shrink.
     cov_shrink: float = 20.0
     # Components with fewer trip ends than this are sampler leftovers, not regions.
@@ -202,7 +206,7 @@ _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("traffic", "route_files"): (), ("traffic", "routing_algorithm"): "dijkstra",
     ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
     ("partition", "link_rule"): "predictive", ("partition", "init"): "kmeans",
-    ("partition", "centre"): "mean",
+    ("partition", "centre"): "mean", ("partition", "split_merge"): 150,
 }
 
 
@@ -253,7 +257,7 @@ _POSITIVE = {
     ("sim", "duration_s"), ("partition", "points"), ("partition", "sweep_links"),
     ("partition", "alpha"), ("partition", "sweeps"), ("partition", "p"),
     ("partition", "cov_shrink"), ("partition", "min_region_points"),
-    ("dispatch", "trip_budget_s"), ("dispatch", "ilp_time_limit_s"),
+    ("partition", "split_merge"), ("dispatch", "trip_budget_s"), ("dispatch", "ilp_time_limit_s"),
 }  # fmt: skip
 _NON_NEGATIVE = {
     ("traffic", "background_scale"), ("traffic", "warmup_s"), ("traffic", "teleport_after_s"),

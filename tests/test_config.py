@@ -56,12 +56,14 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
     # The study pins the partition it ran with (studies/congestion.toml).
     earlier_partition = ["partition.coarsening=none", "partition.learn_hyper=false",
                          "partition.link_rule=predictive", "partition.init=kmeans",
-                         "partition.centre=mean"]  # fmt: skip
+                         "partition.centre=mean", "partition.split_merge=150"]  # fmt: skip
     for run_id, sets in committed.items():
         sets = [*sets, *earlier_partition]
         assert load_config(None, sets).run_id() == run_id
         astar = load_config(None, [*sets, "traffic.routing_algorithm=astar"])
         assert astar.run_id() != run_id
+        fewer = load_config(None, [*sets, "partition.split_merge=50"])
+        assert fewer.run_id() != run_id
 
 
 @pytest.mark.parametrize(

@@ -60,7 +60,7 @@ def test_rank_one_updates_against_a_fresh_cholesky() -> None:
     points = rng.normal(size=(200, d)) * 5
     comp = Component(prior)
     members: list[int] = []
-    for _ in range(600):
+    for _ in range(3000):  # the log-determinant is carried by ratios: it must not drift
         if members and rng.random() < 0.45:
             comp.remove(points[members.pop(int(rng.integers(len(members))))])
         else:
@@ -74,7 +74,7 @@ def test_rank_one_updates_against_a_fresh_cholesky() -> None:
     np.testing.assert_allclose(comp.chol @ comp.chol.T, psi, rtol=1e-8)
     np.testing.assert_allclose(comp.chol, np.linalg.cholesky(psi), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(comp.mean, loc)
-    assert comp.logdet == pytest.approx(np.linalg.slogdet(psi)[1])
+    assert comp.logdet == pytest.approx(np.linalg.slogdet(psi)[1], rel=1e-10)
 
 
 def test_chol_update_and_downdate() -> None:
@@ -237,7 +237,8 @@ def test_the_tempered_predictive_is_student_t_at_power_one() -> None:
         comp.add(x)
     steps = gamma_steps(4, prior.nu0, 1.0, comp.n)
     for x in rng.normal(size=(5, 4)) * 3:
-        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, prior.kappa0, prior.nu0, 1.0, steps)
+        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, prior.kappa0, prior.nu0, 1.0, steps,
+                np.empty(4))
         assert _log_pred_tempered(*args) == pytest.approx(_log_pred(*args), rel=1e-10)
 
 

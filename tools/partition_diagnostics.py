@@ -161,7 +161,8 @@ def main() -> int:
     def fit(x: NDArray[np.float64], seed: int) -> tuple[DPGMM, float]:
         t = time.perf_counter()
         model = DPGMM(alpha=part.alpha, cov_shrink=part.cov_shrink,
-                      n_sweeps=args.sweeps or part.sweeps, random_state=seed,
+                      n_sweeps=args.sweeps or part.sweeps, split_merge=part.split_merge,
+                      random_state=seed,
                       sample_alpha=args.learn_hyper, sample_scale=args.learn_hyper,
                       likelihood_power=zeta).fit(x)
         print(f"chain {seed}: " + ", ".join(f"{key} {value:.4g}"

@@ -45,22 +45,29 @@ MAX_COMPONENTS = 1024  # slots; a new component is not offered once all are in u
 
 # ------------------------------------------------------------------ kernels
 @njit(cache=True)
-def _chol_rank1(lower: Array, v: Array, sign: float) -> bool:
-    """In place: lower <- chol(lower lower^T + sign v v^T); v is overwritten."""
+def _chol_rank1(lower: Array, v: Array, sign: float) -> float:
+    """In place: lower <- chol(lower lower^T + sign v v^T); v is overwritten.
+
+    Returns det(new) / det(old), the product of the squared diagonal ratios (it is
+    1 + sign v^T (L L^T)^-1 v), or 0 if the downdate would lose definiteness.
+    """
     d = v.size
+    ratio = 1.0
     for k in range(d):
         lkk = lower[k, k]
         r2 = lkk * lkk + sign * v[k] * v[k]
         if r2 <= 0.0:
-            return False
+            return 0.0
         r = math.sqrt(r2)
         c = r / lkk
+        inv_c = lkk / r
         s = v[k] / lkk
         lower[k, k] = r
+        ratio *= c * c
         for i in range(k + 1, d):
-            lower[i, k] = (lower[i, k] + sign * s * v[i]) / c
+            lower[i, k] = (lower[i, k] + sign * s * v[i]) * inv_c
             v[i] = c * v[i] - s * lower[i, k]
-    return True
+    return ratio
 
 
 @njit(cache=True)
@@ -71,19 +78,26 @@ def _logdet(lower: Array) -> float:
     return 2.0 * total
 
 
+# In _add and _remove the log-determinant moves by the log of the rank-one update's
+# determinant ratio: one log instead of d, and no temporaries (`work`: scratch of length d).
 @njit(cache=True)
-def _add(n, mean, chol, logdet, k, x, kappa0, zeta):
+def _add(n, mean, chol, logdet, k, x, kappa0, zeta, work):
     # Each point weighs zeta (the likelihood's power); at zeta = 1 the textbook update.
     kappa = kappa0 + zeta * n[k]
-    diff = x - mean[k]
-    _chol_rank1(chol[k], diff * math.sqrt(zeta * kappa / (kappa + zeta)), 1.0)
-    mean[k] += zeta * diff / (kappa + zeta)
+    scale = math.sqrt(zeta * kappa / (kappa + zeta))
+    step = zeta / (kappa + zeta)
+    mean_k = mean[k]
+    for r in range(x.size):
+        diff = x[r] - mean_k[r]
+        work[r] = diff * scale
+        mean_k[r] += step * diff
+    ratio = _chol_rank1(chol[k], work, 1.0)
     n[k] += 1
-    logdet[k] = _logdet(chol[k])
+    logdet[k] += math.log(ratio)
 
 
 @njit(cache=True)
-def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0, zeta):
+def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0, zeta, work):
     if n[k] == 1:
         n[k] = 0
         mean[k] = mu0
@@ -91,61 +105,65 @@ def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0, zeta):
         logdet[k] = logdet0
         return True
     kappa = kappa0 + zeta * n[k]
-    without = (kappa * mean[k] - zeta * x) / (kappa - zeta)
-    ok = _chol_rank1(chol[k], (x - without) * math.sqrt(zeta * (kappa - zeta) / kappa), -1.0)
-    mean[k] = without
+    scale = math.sqrt(zeta * (kappa - zeta) / kappa)
+    mean_k = mean[k]
+    for r in range(x.size):
+        without = (kappa * mean_k[r] - zeta * x[r]) / (kappa - zeta)
+        work[r] = (x[r] - without) * scale
+        mean_k[r] = without
+    ratio = _chol_rank1(chol[k], work, -1.0)
     n[k] -= 1
-    logdet[k] = _logdet(chol[k])
-    return ok
+    if ratio <= 0.0:
+        return False
+    logdet[k] += math.log(ratio)
+    return True
+
+
+# Reassociation lets LLVM vectorise the triangular solve's dot products; the solve
+# sees only finite numbers, so the flags that assume no inf or nan are left off.
+_FAST = {"reassoc", "contract", "nsz", "arcp"}
 
 
 @njit(cache=True)
-def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps):
+def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps, z):
     """log posterior predictive of x under one component: Student-t at zeta = 1, else
-    the ratio of the tempered marginals with and without x (`steps`: gamma_steps)."""
+    the ratio of the tempered marginals with and without x (`steps`: gamma_steps;
+    `z`: scratch of length d)."""
     if zeta != 1.0:
-        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps)
+        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps, z)
     d = x.size
     kappa = kappa0 + n_k
     df = nu0 + n_k - d + 1.0
     c = (kappa + 1.0) / (kappa * df)  # shape matrix = c * psi_n
-    z = np.empty(d)
-    maha = 0.0
-    for r in range(d):  # forward substitution: z = L^-1 (x - mean)
-        acc = x[r] - mean_k[r]
-        for s in range(r):
-            acc -= chol_k[r, s] * z[s]
-        z[r] = acc / chol_k[r, r]
-        maha += z[r] * z[r]
-    maha /= c
+    maha = _maha(mean_k, chol_k, x, z) / c
     return (
         math.lgamma(0.5 * (df + d)) - math.lgamma(0.5 * df) - 0.5 * d * math.log(df * math.pi)
         - 0.5 * (d * math.log(c) + logdet_k) - 0.5 * (df + d) * math.log1p(maha / df)
     )  # fmt: skip
 
 
-@njit(cache=True)
-def _maha(mean_k, chol_k, x):
-    """(x - mean)^T psi^-1 (x - mean) for psi = chol chol^T."""
+@njit(cache=True, fastmath=_FAST)
+def _maha(mean_k, chol_k, x, z):
+    """(x - mean)^T psi^-1 (x - mean) for psi = chol chol^T (`z`: scratch of length d)."""
     d = x.size
-    z = np.empty(d)
     total = 0.0
-    for r in range(d):
+    for r in range(d):  # forward substitution: z = L^-1 (x - mean)
         acc = x[r] - mean_k[r]
         for s in range(r):
             acc -= chol_k[r, s] * z[s]
-        z[r] = acc / chol_k[r, r]
-        total += z[r] * z[r]
+        v = acc / chol_k[r, r]
+        z[r] = v
+        total += v * v
     return total
 
 
 @njit(cache=True)
-def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps):
+def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps, z):
     d = x.size
     kappa = kappa0 + zeta * n_k
     nu = nu0 + zeta * n_k
     grown = kappa + zeta
-    logdet_new = logdet_k + math.log1p(zeta * kappa / grown * _maha(mean_k, chol_k, x))
+    logdet_new = logdet_k + math.log1p(zeta * kappa / grown * _maha(mean_k, chol_k, x, z))
     total = -0.5 * zeta * d * math.log(math.pi) + 0.5 * d * (math.log(kappa) - math.log(grown))
     total += 0.5 * nu * logdet_k - 0.5 * (nu + zeta) * logdet_new
     # The multigamma ratio depends on n_k alone; looked up, as its 2d lgamma calls
@@ -161,48 +179,72 @@ def gamma_steps(d: int, nu0: float, zeta: float, n_max: int) -> Array:
 
 
 @njit(cache=True)
+def _index_active(active, idx):
+    """idx[:m] <- the active slots in increasing order; returns m and the first free slot."""
+    m = 0
+    free = -1
+    for j in range(active.size):
+        if active[j]:
+            idx[m] = j
+            m += 1
+        elif free < 0:
+            free = j
+    return m, free
+
+
+@njit(cache=True)
 def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kappa0, nu0, mu0,
                  chol0, logdet0, log_alpha, prior_pred, zeta, steps):  # fmt: skip
     """One sweep of single-site collapsed Gibbs; returns False on a numerical failure."""
-    slots = n.size
-    logp = np.empty(slots + 1)
+    # Only the active slots are visited, in slot order (a few dozen of 1,024); the list
+    # is rebuilt when a component empties or opens, which is rare.
+    z = np.empty(x.shape[1])
+    work = np.empty(x.shape[1])
+    idx = np.empty(n.size, dtype=np.int64)
+    weight = np.empty(n.size)
+    m, free = _index_active(active, idx)
     for t in range(order.size):
         i = order[t]
         k = labels[i]
-        if not _remove(n, mean, chol, logdet, k, x[i], kappa0, mu0, chol0, logdet0, zeta):
+        if not _remove(n, mean, chol, logdet, k, x[i], kappa0, mu0, chol0, logdet0, zeta, work):
             return False
         if n[k] == 0:
             active[k] = False
-        free = -1
+            m, free = _index_active(active, idx)
         top = -np.inf
-        for j in range(slots):
-            if active[j]:
-                logp[j] = math.log(n[j]) + _log_pred(
-                    n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0, zeta, steps
-                )
-            else:
-                logp[j] = -np.inf
-                if free < 0:
-                    free = j
-            top = max(top, logp[j])
-        logp[slots] = log_alpha + prior_pred[i] if free >= 0 else -np.inf
-        top = max(top, logp[slots])
+        for a in range(m):
+            j = idx[a]
+            weight[a] = math.log(n[j]) + _log_pred(
+                n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0, zeta, steps, z
+            )
+            top = max(top, weight[a])
+        fresh = log_alpha + prior_pred[i] if free >= 0 else -np.inf
+        top = max(top, fresh)
         total = 0.0
-        for j in range(slots + 1):
-            logp[j] = math.exp(logp[j] - top)
-            total += logp[j]
+        for a in range(m):
+            weight[a] = math.exp(weight[a] - top)
+            total += weight[a]
+        fresh = math.exp(fresh - top)
+        total += fresh
         target = uniforms[t] * total
-        pick = slots
+        pick = -1
+        last = -1
         acc = 0.0
-        for j in range(slots + 1):
-            acc += logp[j]
-            if acc >= target and logp[j] > 0:
-                pick = j
-                break
-        if pick == slots:
-            pick = free
-            active[pick] = True
-        _add(n, mean, chol, logdet, pick, x[i], kappa0, zeta)
+        for a in range(m):
+            if weight[a] > 0:
+                last = idx[a]
+                acc += weight[a]
+                if acc >= target:
+                    pick = last
+                    break
+        if pick < 0:
+            if free >= 0 and fresh > 0:
+                pick = free
+                active[pick] = True
+                m, free = _index_active(active, idx)
+            else:  # round-off left the target past the last weight
+                pick = last
+        _add(n, mean, chol, logdet, pick, x[i], kappa0, zeta, work)
         labels[i] = pick
     return True
 
@@ -225,16 +267,18 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
         mean[s] = mu0
         chol[s] = chol0
         logdet[s] = logdet0
-    _add(n, mean, chol, logdet, 0, x[i], kappa0, zeta)
-    _add(n, mean, chol, logdet, 1, x[j], kappa0, zeta)
+    z = np.empty(d)
+    work = np.empty(d)
+    _add(n, mean, chol, logdet, 0, x[i], kappa0, zeta, work)
+    _add(n, mean, chol, logdet, 1, x[j], kappa0, zeta, work)
     side = np.empty(others.size, dtype=np.bool_)
     log_q = 0.0
     for t in range(others.size):
         p = others[t]
         la = math.log(n[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], kappa0, nu0,
-                                        zeta, steps)  # fmt: skip
+                                        zeta, steps, z)  # fmt: skip
         lb = math.log(n[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], kappa0, nu0,
-                                        zeta, steps)  # fmt: skip
+                                        zeta, steps, z)  # fmt: skip
         top = max(la, lb)
         log_norm = top + math.log(math.exp(la - top) + math.exp(lb - top))
         if fixed_side.size:
@@ -242,7 +286,7 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
         else:
             side[t] = uniforms[t] < math.exp(la - log_norm)
         log_q += (la if side[t] else lb) - log_norm
-        _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0, zeta)
+        _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0, zeta, work)
     return side, log_q, n, mean, chol, logdet
 
 
@@ -277,7 +321,7 @@ class NormalWishart:
 def chol_update(lower: Array, v: Array, *, sign: float = 1.0) -> Array:
     """Cholesky factor of L L^T + sign v v^T (a new array), in O(d^2)."""
     out = np.array(lower, dtype=np.float64)
-    if not _chol_rank1(out, np.array(v, dtype=np.float64), float(sign)):
+    if _chol_rank1(out, np.array(v, dtype=np.float64), float(sign)) <= 0.0:
         raise np.linalg.LinAlgError("downdate would make the matrix indefinite")
     return out
 
@@ -308,6 +352,7 @@ class Component:
             np.asarray(x, np.float64),
             self.prior.kappa0,
             self.zeta,
+            np.empty(self.prior.dim),
         )
 
     def remove(self, x: Array) -> None:
@@ -315,7 +360,8 @@ class Component:
             raise ValueError("component is empty")
         kappa0, mu0, chol0, logdet0 = self.prior.kernel_args()
         if not _remove(self._n, self._mean, self._chol, self._logdet, 0, np.asarray(x, np.float64),
-                       kappa0, mu0, chol0, logdet0, self.zeta):  # fmt: skip
+                       kappa0, mu0, chol0, logdet0, self.zeta,
+                       np.empty(self.prior.dim)):  # fmt: skip
             raise np.linalg.LinAlgError("downdate lost positive definiteness")
 
     def log_predictive(self, x: Array) -> Array:
@@ -323,8 +369,9 @@ class Component:
         rows = np.atleast_2d(np.asarray(x, dtype=np.float64))
         p = self.prior
         steps = _steps_for(p, self.zeta, self.n)
+        z = np.empty(rows.shape[1])
         return np.array([_log_pred(self.n, self.mean, self.chol, self.logdet, r, p.kappa0, p.nu0,
-                                   self.zeta, steps) for r in rows])  # fmt: skip
+                                   self.zeta, steps, z) for r in rows])  # fmt: skip
 
     def log_marginal(self) -> float:
         return _log_marginal_stats(self.n, self.logdet, self.prior, zeta=self.zeta)

@@ -38,7 +38,9 @@ COMPARISON_K = [5, 10, 15, 20, 25, 30, 35, 40, 50]
 MAPE_PAIRS = 1_000_000
 # Part of every cache key: bump it when a change to the shortest paths, the dims sweep or
 # the MDS would change what they compute, so that stale caches are not read back.
-CACHE_VERSION = 2  # 2: eq. 1 at p = 2 evaluated in float64 by its expansion
+# 2: eq. 1 at p = 2 evaluated in float64 by its expansion; 3: the sampler's kernels
+# rounded differently (log-determinant by rank-one ratios), so its chains differ.
+CACHE_VERSION = 3
 
 
 @dataclass
@@ -175,6 +177,7 @@ def run_partition(
         },
         "dpgmm": {
             "n_clusters": k_dp, "components": model.n_clusters_, "sweeps": part.sweeps,
+            "split_merge": part.split_merge,
             "seconds": round(seconds["dpgmm"], 2), "alpha": part.alpha,
             "cov_shrink": part.cov_shrink, "min_region_points": part.min_region_points,
             "coarsening": part.coarsening, "likelihood_power": model.likelihood_power,
@@ -284,8 +287,8 @@ def _fit_dpgmm(part: Any, points: NDArray[np.float64]) -> DPGMM:
     zeta = repeat_ess_power(points) if part.coarsening == "ess" else 1.0
     return DPGMM(
         alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps,
-        random_state=part.seed, sample_alpha=part.learn_hyper, sample_scale=part.learn_hyper,
-        likelihood_power=zeta, init=part.init,
+        split_merge=part.split_merge, random_state=part.seed, sample_alpha=part.learn_hyper,
+        sample_scale=part.learn_hyper, likelihood_power=zeta, init=part.init,
     ).fit(points)  # fmt: skip
 
 
