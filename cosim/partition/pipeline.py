@@ -36,10 +36,10 @@ from cosim.paths import TravelTimeOracle
 SWEEP_DIMS = [2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 24, 30]
 COMPARISON_K = [5, 10, 15, 20, 25, 30, 35, 40, 50]
 MAPE_PAIRS = 1_000_000
-# Part of every cache key: bump it when a change to the shortest paths, the dims sweep or
-# the MDS would change what they compute, so that stale caches are not read back.
-# 2: eq. 1 at p = 2 evaluated in float64 by its expansion; 3: the sampler's kernels
-# rounded differently (log-determinant by rank-one ratios), so its chains differ.
+# Part of every cache key: bump it when a change to the shortest paths, the dims sweep,
+# the MDS or the sampler would change what they compute, so that stale caches are not
+# read back. 2: eq. 1 at p = 2 evaluated in float64 by its expansion; 3: the sampler's
+# kernels round differently (log-determinant by rank-one ratios), so a chain may differ.
 CACHE_VERSION = 3
 
 
