@@ -70,6 +70,32 @@ def test_ilp_matches_exhaustive_search(seed: int) -> None:
     assert sorted(served + result.unassigned) == list(range(n_req))
 
 
+def test_ilp_where_the_lp_relaxation_is_fractional() -> None:
+    """Three vehicles, each able to take one of the three pairs of three requests: the
+    relaxation takes every pair at one half (scipy's linprog says so) and beats any
+    integral choice, so `assign` must not stop at the LP."""
+    from scipy.optimize import linprog
+
+    trips = [Trip(v, (), 0.0, 0) for v in range(3)]
+    trips += [Trip(0, (0, 1), 100.0, 0), Trip(1, (1, 2), 100.0, 0), Trip(2, (0, 2), 100.0, 0)]
+    penalty = np.full(3, 80.0)
+    cost = np.array([t.cost_s for t in trips])
+    # Columns: the six trips, then "unassigned" per request; rows: vehicles, then requests.
+    a_eq = np.zeros((6, 9))
+    for k, t in enumerate(trips):
+        a_eq[t.vehicle, k] = 1.0
+        for r in t.requests:
+            a_eq[3 + r, k] = 1.0
+    a_eq[3:, 6:] = np.eye(3)
+    relaxed = linprog(np.concatenate([cost, penalty]), A_eq=a_eq, b_eq=np.ones(6),
+                      bounds=(0, 1))  # fmt: skip
+    best = exhaustive(trips, 3, cost, penalty)
+    assert relaxed.status == 0 and relaxed.fun < best - 1.0
+    result = assign(trips, 3, penalty=penalty)
+    assert result.objective == pytest.approx(best) and result.status == "optimal"
+    assert result.gap <= 1e-4
+
+
 def test_kl_term_equals_eq_19_by_hand() -> None:
     # Two vehicles, capacity 4, three regions; vehicle 0 in region 0, vehicle 1 in region 2.
     link_region = np.array([0, 1, 2, 2])
@@ -142,6 +168,62 @@ def test_trip_enumeration_finds_every_feasible_trip(oracle, trip_ends) -> None:
                     expected.add((vi, combo))
     assert expected and {f for f in found if len(f[1]) <= 3} == expected
     assert any(snap.vehicles[v].committed for v, _ in expected)
+
+
+@pytest.mark.parametrize("varying", [False, True])
+def test_shareable_pairs_match_the_routing_dp_on_every_pair(style_graph, trip_ends, varying):
+    """`request_pairs` decides all pairs at once; the reference routes each pair of the
+    pool by the DP (`pair_feasible`), the prefilter skipped. With time-varying link
+    times the legs need not obey the triangle inequality, so the look-ahead matters."""
+    from cosim.dispatch.shareability import pair_feasible
+
+    oracle = TravelTimeOracle(style_graph)
+    if varying:
+        rng = np.random.default_rng(7)
+        base = oracle.link_time_s[:, None]
+        oracle.set_time_dependent(base * rng.uniform(0.3, 3.0, (base.size, 12)),
+                                  t0_s=61_800.0, bin_s=60.0)  # fmt: skip
+    n_pairs = 0
+    for seed in range(3):
+        snap = small_snapshot(oracle, trip_ends, seed, n_vehicles=40, n_new=70)
+        legs = LegTimes(oracle, snap.t_s)
+        require_pool_legs(snap, legs)
+        got = request_pairs(snap, legs, capacity=4)
+        pool = snap.pool
+        expected = {(i, j) for i in range(len(pool)) for j in range(i + 1, len(pool))
+                    if pair_feasible(pool[i], pool[j], legs, snap.t_s, 4)}  # fmt: skip
+        assert got == expected
+        n_pairs += len(expected)
+    assert n_pairs > 50, "the snapshots should hold shareable pairs"
+    assert request_pairs(snap, legs, capacity=1) == set()
+
+
+def test_pair_kernel_matches_the_dp_on_legs_without_the_triangle_inequality() -> None:
+    """Random leg matrices (some infinite, no triangle inequality) and limits: the pair
+    kernel against the routing DP from either origin, so the look-ahead is exercised."""
+    from cosim.dispatch.model import Request, Vehicle
+    from cosim.dispatch.routing import build_problem, solve
+    from cosim.dispatch.shareability import _pairs_feasible
+
+    rng = np.random.default_rng(3)
+    n = 3000
+    leg = rng.uniform(0.0, 100.0, (n, 4, 4))
+    leg[rng.random((n, 4, 4)) < 0.05] = np.inf
+    pick_dl = rng.uniform(0.0, 150.0, (n, 2))
+    ride = rng.uniform(10.0, 150.0, (n, 2))
+    got = _pairs_feasible(0.0, leg, pick_dl, ride)
+    for k in range(n):
+        reqs = [Request(f"r{p}", 0.0, 2 * p, 2 * p + 1, 0.0, pick_dl[k, p], ride[k, p])
+                for p in (0, 1)]  # fmt: skip
+        expected = False
+        for start in (0, 2):
+            full = np.full((5, 5), np.inf)
+            full[1:, 1:] = leg[k]
+            full[0, 1:] = leg[k, start]
+            vehicle = Vehicle("v", start, 0.0, 4)
+            expected |= solve(build_problem(vehicle, reqs, 0.0, full)) is not None
+        assert got[k] == expected, k
+    assert 0.1 < got.mean() < 0.9
 
 
 @pytest.mark.parametrize("seed", range(6))

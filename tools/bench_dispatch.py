@@ -65,9 +65,13 @@ def main() -> None:
             "rv_edges_mean": float(np.mean([r.n_rv_edges for _, r in records])),
             "trips_mean": float(np.mean([r.n_trips for _, r in records])),
             "assigned_mean": float(np.mean([r.n_assigned for _, r in records])),
+            # The ILP's objective per snapshot: a faster epoch must find the same optimum.
+            "objective_mean": round(float(np.mean([r.objective for _, r in records])), 3),
             "rebalanced_mean": float(np.mean([r.n_rebalanced for _, r in records])),
             "ilp_gap_max": max(r.ilp_gap for _, r in records),
-            "target_median_s": 0.5 if n_veh <= 900 else 10.0,
+            # DESIGN.md section 5.
+            "target_median_s": 0.4 if n_veh <= 900 else 3.0,
+            "target_p95_s": 1.0 if n_veh <= 900 else 5.0,
         }  # fmt: skip
         print(json.dumps(line), flush=True)
 

@@ -192,7 +192,14 @@ def _solve_ilp(
     penalty: NDArray[np.float64], *, time_limit_s: float, mip_gap: float,
 ) -> tuple[list[int], float, str]:  # fmt: skip
     """One component on HiGHS: the chosen trips, the MIP gap, and "" or what was used
-    instead of an optimal solution and why."""
+    instead of an optimal solution and why.
+
+    The LP relaxation comes first: where its optimal vertex is integral, as it mostly
+    is for this set partitioning, it is the ILP's optimum too (no integral solution
+    can beat the relaxation), and HiGHS's MIP machinery, several times slower on the
+    same model, is skipped. Otherwise the MIP runs from a greedy start.
+    """
+    started = time.perf_counter()
     vehicles = sorted({trips[i].vehicle for i in trip_ids})
     v_row = {v: k for k, v in enumerate(vehicles)}
     r_row = {r: len(vehicles) + k for k, r in enumerate(requests)}
@@ -214,40 +221,63 @@ def _solve_ilp(
     lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
     lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
     lp.a_matrix_.value_ = np.ones(len(index))
+
+    relaxed = _run(lp, time_limit_s=time_limit_s, mip_gap=mip_gap)
+    if isinstance(relaxed, np.ndarray) and np.all(np.abs(relaxed - np.round(relaxed)) <= 1e-9):
+        return [trip_ids[k] for k in range(n_t) if relaxed[k] > 0.5], 0.0, ""
+
+    start_pick = greedy(trips, trip_ids, cost)
+    warm = np.zeros(n_col)
+    position = {i: k for k, i in enumerate(trip_ids)}
+    warm[[position[i] for i in start_pick]] = 1.0
+    got = {r for i in start_pick for r in trips[i].requests}
+    for k, r in enumerate(requests):
+        warm[n_t + k] = 0.0 if r in got else 1.0
     lp.integrality_ = [highspy.HighsVarType.kInteger] * n_col
+    left_s = max(time_limit_s - (time.perf_counter() - started), 0.0)
+    solved = _run(lp, time_limit_s=left_s, mip_gap=mip_gap, start=warm)
+    if isinstance(solved, str):
+        return start_pick, float("inf"), f"{solved}: greedy start"
+    values, gap, why = solved
+    pick = [trip_ids[k] for k in range(n_t) if values[k] > 0.5]
+    return pick, gap, why and f"{why}: best incumbent"
+
+
+def _run(
+    lp: highspy.HighsLp, *, time_limit_s: float, mip_gap: float,
+    start: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64] | tuple[NDArray[np.float64], float, str] | str:  # fmt: skip
+    """Solve `lp` on HiGHS. An LP (no integrality): its optimal values, or why there are
+    none. A MIP: its values, gap and "" (optimal) or why not optimal, or why there is no
+    usable incumbent."""
     h = _highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("time_limit", float(time_limit_s))
     h.setOptionValue("mip_rel_gap", float(mip_gap))
     h.setOptionValue("threads", 1)
     h.passModel(lp)
-    warm = np.zeros(n_col)
-    position = {i: k for k, i in enumerate(trip_ids)}
-    start_pick = greedy(trips, trip_ids, cost)
-    warm[[position[i] for i in start_pick]] = 1.0
-    got = {r for i in start_pick for r in trips[i].requests}
-    for k, r in enumerate(requests):
-        warm[n_t + k] = 0.0 if r in got else 1.0
-    solution = highspy.HighsSolution()
-    solution.col_value = list(warm)
-    solution.value_valid = True
-    h.setSolution(solution)
+    if start is not None:
+        solution = highspy.HighsSolution()
+        solution.col_value = list(start)
+        solution.value_valid = True
+        h.setSolution(solution)
     try:
         h.run()
-    except Exception as exc:  # HiGHS failing must not end the run: the start is valid
-        return start_pick, float("inf"), f"HiGHS error ({exc}): greedy start"
+    except Exception as exc:  # HiGHS failing must not end the run: the caller has a start
+        return f"HiGHS error ({exc})"
     status = h.getModelStatus()
     values = np.asarray(h.getSolution().col_value)
-    feasible = h.getInfo().primal_solution_status == 2  # kSolutionStatusFeasible
     optimal = status == highspy.HighsModelStatus.kOptimal
     why = (
         "time limit"
         if status == highspy.HighsModelStatus.kTimeLimit
         else (f"HiGHS {h.modelStatusToString(status)}")
     )
-    if values.size != n_col or not (optimal or feasible):
+    if start is None:
+        return values if optimal and values.size == lp.num_col_ else why
+    feasible = h.getInfo().primal_solution_status == 2  # kSolutionStatusFeasible
+    if values.size != lp.num_col_ or not (optimal or feasible):
         # No usable incumbent (a time limit hit early, or a solver failure): the greedy
         # start is a valid assignment, so the epoch goes on with it.
-        return start_pick, float("inf"), f"{why}: greedy start"
-    pick = [trip_ids[k] for k in range(n_t) if values[k] > 0.5]
-    return pick, float(h.getInfo().mip_gap), "" if optimal else f"{why}: best incumbent"
+        return why
+    return values, float(h.getInfo().mip_gap), "" if optimal else why

@@ -117,8 +117,18 @@ class LegTimes:
         known = [k for k, t in enumerate(targets) if t in self._row]
         out = np.full((src.size, len(targets)), np.inf)
         if known:
-            rows = [self._row[targets[k]] for k in known]
-            out[:, known] = self._table[rows][:, src].T
+            rows = np.array([self._row[targets[k]] for k in known], dtype=np.int64)
+            out[:, known] = self._table[rows[None, :], src[:, None]]
+        return out
+
+    def times(self, sources: ArrayLike, targets: ArrayLike) -> NDArray[np.float64]:
+        """Time from each source to the target at the same position (inf as `matrix`)."""
+        src = np.asarray(sources, dtype=np.int64)
+        rows = np.array([self._row.get(t, -1) for t in np.asarray(targets).tolist()],
+                        dtype=np.int64)  # fmt: skip
+        out = np.full(src.size, np.inf)
+        known = rows >= 0
+        out[known] = self._table[rows[known], src[known]]
         return out
 
     def legs(

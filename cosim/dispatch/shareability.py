@@ -13,6 +13,7 @@ of them could serve both within their limits (Alonso-Mora et al. 2017).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from cosim.dispatch.legs import LegTimes
@@ -76,7 +77,8 @@ def reachable_vehicles(
 
 
 def pair_feasible(a: Request, b: Request, legs: LegTimes, t_now_s: float, capacity: int) -> bool:
-    """Whether an empty vehicle at either origin, now, could serve both requests."""
+    """Whether an empty vehicle at either origin, now, could serve both requests, by the
+    routing DP (`request_pairs` decides the same for many pairs at once)."""
     for start in (a, b):
         virtual = Vehicle("virtual", start.origin, 0.0, capacity)
         stops = stop_links(virtual, [a, b])
@@ -96,8 +98,86 @@ def request_pairs(snapshot: Snapshot, legs: LegTimes, *, capacity: int) -> set[t
     between = legs.matrix(origins, origins)
     latest = np.array([r.latest_pickup_s for r in pool]) - snapshot.t_s
     close = (between <= latest[None, :]) | (latest[:, None] >= between.T)
-    pairs = set()
-    for i, j in zip(*np.nonzero(np.triu(close, k=1)), strict=True):
-        if pair_feasible(pool[i], pool[j], legs, snapshot.t_s, capacity):
-            pairs.add((int(i), int(j)))
-    return pairs
+    first, second = np.nonzero(np.triu(close, k=1))
+    if first.size == 0:
+        return set()
+    # Per pair, its four stops (pickup i, dropoff i, pickup j, dropoff j) and all 16 legs
+    # between their links, the same legs `pair_feasible` gives the DP.
+    ends = np.array([[r.origin, r.destination] for r in pool], dtype=np.int64)
+    links = np.concatenate([ends[first], ends[second]], axis=1)
+    leg_s = np.empty((first.size, 4, 4))
+    for x in range(4):
+        for y in range(4):
+            leg_s[:, x, y] = legs.times(links[:, x], links[:, y])
+    pick_dl = np.array([r.latest_pickup_s for r in pool])
+    ride = np.array([r.max_ride_s for r in pool])
+    ok = _pairs_feasible(
+        snapshot.t_s, leg_s,
+        np.stack([pick_dl[first], pick_dl[second]], axis=1),
+        np.stack([ride[first], ride[second]], axis=1),
+    )  # fmt: skip
+    return {(int(i), int(j)) for i, j in zip(first[ok], second[ok], strict=True)}
+
+
+# The six orders of two pickups (stops 0 and 2) and their dropoffs (1 and 3).
+_ORDERS = np.array(
+    [[0, 1, 2, 3], [0, 2, 1, 3], [0, 2, 3, 1], [2, 0, 1, 3], [2, 0, 3, 1], [2, 3, 0, 1]],
+    dtype=np.int64,
+)
+
+
+@njit(cache=True)
+def _pairs_feasible(
+    t0_s: float, leg_s: NDArray[np.float64], pick_dl_s: NDArray[np.float64],
+    ride_s: NDArray[np.float64],
+) -> NDArray[np.bool_]:  # fmt: skip
+    """Per pair, whether some order of its four stops is feasible from either origin.
+
+    The routing DP's rules exactly, its look-ahead included (the legs need not obey
+    the triangle inequality, so the look-ahead can decide): the same comparisons on
+    the same sums, so the answer is the DP's (its dominance keeps feasibility). Two
+    passengers fit any vehicle `request_pairs` asks about.
+    """
+    n = leg_s.shape[0]
+    out = np.zeros(n, np.bool_)
+    pk = np.empty(2, np.float64)
+    for k in range(n):
+        for start in (0, 2):
+            for o in range(_ORDERS.shape[0]):
+                order = _ORDERS[o]
+                t, last, mask, ok = t0_s, start, 0, True
+                for step in range(4):
+                    s = order[step]
+                    p = s // 2
+                    ta = t + leg_s[k, last, s]
+                    if s % 2 == 0:
+                        if ta > pick_dl_s[k, p]:
+                            ok = False
+                            break
+                        pk[p] = ta
+                    elif ta > pk[p] + ride_s[k, p]:
+                        ok = False
+                        break
+                    mask |= 1 << s
+                    for s2 in range(4):  # look-ahead: each stop left reachable directly
+                        if mask & (1 << s2):
+                            continue
+                        p2 = s2 // 2
+                        if s2 % 2 == 0:
+                            deadline = pick_dl_s[k, p2]
+                        elif mask & (1 << (2 * p2)):
+                            deadline = pk[p2] + ride_s[k, p2]
+                        else:
+                            deadline = pick_dl_s[k, p2] + ride_s[k, p2]
+                        if ta + leg_s[k, s, s2] > deadline:
+                            ok = False
+                            break
+                    if not ok:
+                        break
+                    t, last = ta, s
+                if ok:
+                    out[k] = True
+                    break
+            if out[k]:
+                break
+    return out
