@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit
+from numba import njit, prange
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import dijkstra
 from tqdm import tqdm
@@ -356,7 +356,7 @@ def _latest_entry_s(times: FloatArray, t0: float, bin_s: float, link: int,
         k -= 1
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _bounded_searches(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
     times: FloatArray, t0: float, bin_s: float, sources: NDArray[np.int64],
@@ -367,46 +367,53 @@ def _bounded_searches(
     `early`, each stops once its `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled.
     With binned `times` (a reverse graph), the links are timed to reach the source by
     its deadline (`TravelTimeOracle.to_links_within`) instead of by `data`, where that
-    deadline is finite."""
+    deadline is finite. The searches are independent, so they run on all cores, each
+    with its own heap."""
+    n = indptr.size - 1
+    out = np.full((sources.size, n), np.inf)
+    for k in prange(sources.size):
+        _bounded_search(indptr, indices, data, times, t0, bin_s, sources[k], limits[k],
+                        deadlines[k], need[need_ptr[k]:need_ptr[k + 1]], early, out[k])  # fmt: skip
+    return out
+
+
+@njit(cache=True)
+def _bounded_search(
+    indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
+    times: FloatArray, t0: float, bin_s: float, source: int, limit: float, deadline: float,
+    need: NDArray[np.int64], early: bool, dist: FloatArray,
+) -> None:  # fmt: skip
+    """One search of `_bounded_searches` into `dist` (all inf on entry)."""
     timed = times.shape[1] > 0
     via = 0.0
     n = indptr.size - 1
-    out = np.full((sources.size, n), np.inf)
-    wanted = np.zeros(n, np.bool_)
     heap_d = np.empty(data.size + 1, np.float64)  # lazy deletion: at most one entry per arc
     heap_v = np.empty(data.size + 1, np.int64)
-    for k in range(sources.size):
-        dist = out[k]
-        limit = limits[k]
-        deadline = deadlines[k]
-        dist[sources[k]] = 0.0
-        heap_d[0], heap_v[0] = 0.0, sources[k]
-        size = 1
-        left = 0
-        if early:
-            for j in range(need_ptr[k], need_ptr[k + 1]):
-                if not wanted[need[j]]:
-                    wanted[need[j]] = True
-                    left += 1
-        while size and (left > 0 or not early):
-            d, u, size = heap_pop(heap_d, heap_v, size)
-            if d > dist[u]:
-                continue
-            if early and wanted[u]:
-                wanted[u] = False
-                left -= 1
-            if timed and deadline < np.inf:  # arcs into u cost u's time, left on time
-                via = deadline - _latest_entry_s(times, t0, bin_s, u, deadline - d)
-            for e in range(indptr[u], indptr[u + 1]):
-                v = indices[e]
-                nd = via if timed and deadline < np.inf else d + data[e]
-                if nd < dist[v] and nd <= limit:
-                    dist[v] = nd
-                    size = heap_push(heap_d, heap_v, size, nd, v)
-        if early:  # needed nodes beyond the limit were never settled
-            for j in range(need_ptr[k], need_ptr[k + 1]):
-                wanted[need[j]] = False
-    return out
+    wanted = np.zeros(n if early else 0, np.bool_)
+    dist[source] = 0.0
+    heap_d[0], heap_v[0] = 0.0, source
+    size = 1
+    left = 0
+    if early:
+        for j in need:
+            if not wanted[j]:
+                wanted[j] = True
+                left += 1
+    while size and (left > 0 or not early):
+        d, u, size = heap_pop(heap_d, heap_v, size)
+        if d > dist[u]:
+            continue
+        if early and wanted[u]:
+            wanted[u] = False
+            left -= 1
+        if timed and deadline < np.inf:  # arcs into u cost u's time, left on time
+            via = deadline - _latest_entry_s(times, t0, bin_s, u, deadline - d)
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = via if timed and deadline < np.inf else d + data[e]
+            if nd < dist[v] and nd <= limit:
+                dist[v] = nd
+                size = heap_push(heap_d, heap_v, size, nd, v)
 
 
 @njit(cache=True)

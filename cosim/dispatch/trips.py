@@ -128,28 +128,41 @@ def enumerate_trips(
     trips: list[Trip] = []
     n_rv = 0
     late: dict[int, Vehicle] = {}
+    shareable = np.zeros((len(snapshot.pool),) * 2, dtype=np.bool_)
+    if pairs:
+        first, second = np.array(sorted(pairs), dtype=np.int64).T
+        shareable[first, second] = shareable[second, first] = True
     for vi in involved:
         vehicle = snapshot.vehicles[vi]
         n_fixed = len(vehicle.committed)
         cands = sorted(candidates.get(vi, []))[: MAX_CANDIDATES - n_fixed]
         size_cap = vehicle.capacity if max_size is None else min(max_size, vehicle.capacity)
-        grown = _grow(vehicle, [snapshot.pool[r] for r in cands], cands, pairs, legs, t_now,
-                      size_cap=size_cap, budget_s=budget_s)  # fmt: skip
+        grown = _grow(vehicle, [snapshot.pool[r] for r in cands], cands, shareable, legs,
+                      t_now, size_cap=size_cap, budget_s=budget_s)  # fmt: skip
         if not grown or grown[0][0] != (1 << n_fixed) - 1:  # no base plan: someone will be late
             late[vi] = vehicle
             continue
         for mask, cost, end_link in grown:
-            extra = mask >> n_fixed
-            requests = tuple(cands[c] for c in range(len(cands)) if (extra >> c) & 1)
+            requests = _members(mask >> n_fixed, cands)
             trips.append(Trip(vi, requests, cost, end_link))
             n_rv += len(requests) == 1
     trips.extend(late_trips(late, legs, t_now))
     return trips, n_rv
 
 
+def _members(mask: int, items: list[int]) -> tuple[int, ...]:
+    """The items whose bits are set in `mask`, in order (one step per set bit)."""
+    out = []
+    while mask:
+        low = mask & -mask
+        out.append(items[low.bit_length() - 1])
+        mask ^= low
+    return tuple(out)
+
+
 def _grow(
     vehicle: Vehicle, requests: list[Request], pool_index: list[int],
-    pairs: set[tuple[int, int]], legs: LegTimes, t_now_s: float, *, size_cap: int,
+    shareable: NDArray[np.bool_], legs: LegTimes, t_now_s: float, *, size_cap: int,
     budget_s: float,
 ) -> list[tuple[int, float, int]]:  # fmt: skip
     """(candidate mask, cost, end link) of every feasible trip, layer by layer from the
@@ -160,13 +173,11 @@ def _grow(
     leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on)) * vehicle.slowness
     links = np.concatenate([[vehicle.link], stops])
     n_fixed = len(vehicle.committed)
-    index = [-1] * n_fixed + list(pool_index)
     requests = [*vehicle.committed, *requests]
     n = len(requests)
-    pair_ok = np.zeros((n, n), dtype=np.bool_)
-    for a in range(n_fixed, n):
-        for b in range(a + 1, n):
-            pair_ok[a, b] = pair_ok[b, a] = (index[a], index[b]) in pairs
+    pair_ok = np.zeros((n, n), dtype=np.bool_)  # the committed requests pair with none
+    index = np.asarray(pool_index, dtype=np.int64)
+    pair_ok[n_fixed:, n_fixed:] = shareable[index[:, None], index[None, :]]
     args = (
         t_now_s + vehicle.remaining_s, leg_full, len(on),
         np.array([p.deadline_s for p in on], dtype=np.float64),
