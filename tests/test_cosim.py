@@ -4,6 +4,7 @@ record of pickups and dropoffs, capacity, SUMO's dispatchers, refusals and live 
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -325,3 +326,22 @@ def test_fleet_km_are_the_links_the_taxis_drove(reactive_run: Path) -> None:
             if event.get("event") == "odometers":
                 odometer_m += sum(odo for odo, _ in event["taxis"].values())
     assert odometer_m > 1.5 * driven_m  # SUMO 1.28's meso odometer, seen here
+
+
+def test_the_floor_drives_the_runs_taxi_routes_without_dispatching(reactive_run: Path) -> None:
+    """tools/bench_cosim.py's floor: the run's background and each taxi on the links it
+    drove, in SUMO alone, over the run's whole simulated span."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import bench_cosim
+    from _bench import run_fresh
+
+    line = run_fresh(bench_cosim.floor, str(reactive_run))
+    config = load_config(reactive_run / "config.toml")
+    summary = json.loads((reactive_run / "summary.json").read_text())
+    assert line["sim_time_s"] == config.traffic.warmup_s + summary["sim_time_s"]
+    with gzip.open(reactive_run / "traversals.csv.gz", "rt", newline="") as stream:
+        moved = {row["vehicle"] for row in csv.DictReader(stream) if row["vehicle"]}
+    assert line["taxis_on_fixed_routes"] == len(moved) > 0
+    assert line["vehicles_inserted"] > len(moved) and line["wall_time_s"] > 0

@@ -8,6 +8,14 @@ and SUMO's greedyShared on the same scenario over a shorter horizon
 (`--peer-duration-s`, default 600 s), since SUMO's dispatchers are slow at
 this scale (DESIGN.md 4b). The peer line carries the wall-time ratio against
 ours over the same horizon.
+
+After the default run, its floor (issue 14): SUMO meso on the same traffic
+with no dispatching, in a fresh process. The same background routes, scale
+and seed from the same start (the warm-up included) to the run's end, and each
+taxi as a plain car on a fixed route, the links the run's taxi drove
+(traversals.csv.gz), from the moment it left its first link. The link states
+are read every epoch, as the co-simulation reads them. Its line carries the
+default run's wall time over the floor's.
 """
 
 from __future__ import annotations
@@ -20,6 +28,9 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import run_fresh
 
 KEYS = ["wall_time_s", "sim_time_s", "dispatch_time_p50_s", "dispatch_time_p95_s",
         "service_rate", "ontime_rate", "wait_mean_s", "distance_per_served_km",
@@ -45,6 +56,53 @@ def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
     return line
 
 
+def floor(run_dir: str, queue: Any) -> None:
+    """The default run's traffic in SUMO alone (see the module docstring), timed."""
+    from cosim.config import load_config
+    from cosim.demand.build import build_demand
+    from cosim.traffic.background import routed_background
+    from cosim.traffic.sumo import SumoKernel
+    from cosim.traffic.traversals import BACKGROUND, read_traversals
+
+    out = Path(run_dir)
+    config = load_config(out / "config.toml")
+    demand = build_demand(config)
+    graph = demand.graph
+    ids = graph.link_ids
+    routes, _ = routed_background(demand.trips, graph, demand.net_path)
+    summary = json.loads((out / "summary.json").read_text())
+    sim, traffic = config.sim, config.traffic
+    begin = sim.begin_s - traffic.warmup_s
+    end = sim.begin_s + summary["sim_time_s"]
+    trav = read_traversals(out / "traversals.csv.gz", {lid: i for i, lid in enumerate(ids)})
+    fleet = trav.vehicle != BACKGROUND
+    by_taxi: dict[int, list[tuple[float, int, int]]] = {}
+    for link, t_in, vehicle, nxt in zip(trav.link[fleet], trav.t_in_s[fleet], trav.vehicle[fleet],
+                                        trav.next_link[fleet], strict=True):  # fmt: skip
+        by_taxi.setdefault(int(vehicle), []).append((float(t_in), int(link), int(nxt)))
+    kernel = SumoKernel(
+        demand.net_path, ids, route_files=[routes], begin_s=begin, end_s=end + 1,
+        scale=traffic.background_scale, seed=sim.seed,
+        extra_options=["--time-to-teleport", repr(traffic.teleport_after_s or -1.0)],
+    )  # fmt: skip
+    started = time.perf_counter()
+    with kernel:
+        for taxi, rows in sorted(by_taxi.items()):
+            rows.sort()
+            edges = [ids[link] for _, link, _ in rows]
+            if rows[-1][2] >= 0:
+                edges.append(ids[rows[-1][2]])
+            kernel.add_vehicle(f"floor_taxi{taxi}", edges, max(rows[0][0], sim.begin_s))
+        t = begin
+        while t < end:
+            t = min(t + config.dispatch.epoch_s, end)
+            kernel.step_to(t)
+            kernel.link_states()
+    queue.put({"run": "floor", "wall_time_s": round(time.perf_counter() - started, 2),
+               "sim_time_s": end - begin, "taxis_on_fixed_routes": len(by_taxi),
+               "vehicles_inserted": kernel.stats.inserted, "teleports": kernel.stats.teleports})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--peer-duration-s", type=float, default=600.0)
@@ -57,6 +115,10 @@ def main() -> None:
         if not args.skip_default:
             line = run("default", base / "default", []) | {"target_wall_s": 300}
             print(json.dumps(line), flush=True)
+            bottom = run_fresh(floor, str(base / "default"))
+            bottom["default_over_floor"] = round(line["wall_time_s"] / bottom["wall_time_s"], 2)
+            bottom["target_ratio"] = 3.0
+            print(json.dumps(bottom), flush=True)
         if args.skip_peer:
             return
         short = [f"sim.duration_s={args.peer_duration_s}"]

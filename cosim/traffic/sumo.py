@@ -251,6 +251,12 @@ class SumoKernel:
             self.recorder.observe(now, ids, [v.getRoadID(x) for x in ids], arrived)
 
     # ------------------------------------------------------------------ fleet
+    def add_vehicle(self, vehicle_id: str, edges: Sequence[str], depart_s: float) -> None:
+        """A plain passenger car (no taxi device) driving `edges` from `depart_s`."""
+        route = f"_route_{vehicle_id}"
+        libsumo.route.add(route, list(edges))
+        libsumo.vehicle.add(vehicle_id, route, depart=repr(float(depart_s)))
+
     def add_taxi(self, taxi_id: str, edge: str) -> None:
         """A taxi of TAXI_TYPE entering now at the start of `edge`."""
         route = f"_start_{taxi_id}"
