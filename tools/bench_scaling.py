@@ -156,6 +156,7 @@ def figure(lines: list[dict[str, Any]], fit: dict[str, Any], path: Path) -> None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     from cosim._io import atomic_path, ensure_output_dir
 
@@ -172,6 +173,8 @@ def figure(lines: list[dict[str, Any]], fit: dict[str, Any], path: Path) -> None
     ax.axhline(EPOCH_S, color="tab:red", ls=":", lw=0.8)
     ax.set(xscale="log", yscale="log", xlabel="vehicles (new requests: 40 per 900)",
            ylabel="seconds", title="dispatch epoch, Ann Arbor city network")  # fmt: skip
+    ax.set_xticks(n, [f"{int(v):,}" for v in n])
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend(fontsize=7, ncol=2)
     ensure_output_dir(path.parent)
     with atomic_path(path) as tmp:
