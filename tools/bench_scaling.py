@@ -119,24 +119,24 @@ def growth(lines: list[dict[str, Any]]) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def cosim_run(net: str, n_vehicles: int, minutes: float, out: Path) -> dict[str, Any]:
-    """One `cosim run` in a fresh process: its summary's timing and service figures."""
+def cosim_run(net: str, n_vehicles: int, minutes: float, out: str, queue: Any) -> None:
+    """One `cosim run`, from a fresh process so that the peak memory read after it is
+    the run's own (its largest process: the command or its simulation child)."""
     sets = [f"network.path={net}", f"network.locations={LOCATIONS}",
             f"sim.duration_s={60.0 * minutes!r}",
             "sim.drain_s=0", "dispatch.travel_times=dynamic", *demand_sets(n_vehicles)]  # fmt: skip
-    args = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out)]
+    args = [sys.executable, "-m", "cosim.cli", "run", "--out", out]
     for s in sets:
         args += ["--set", s]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     started = time.perf_counter()
     done = subprocess.run(args, capture_output=True, text=True, check=False)
     process_s = time.perf_counter() - started
     if done.returncode != 0:
-        raise SystemExit(f"cosim run ({n_vehicles} taxis) failed ({done.returncode}): "
-                         f"{done.stderr[-500:]}")  # fmt: skip
-    s = json.loads((out / "summary.json").read_text())
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return {
+        queue.put({"part": "run", "vehicles": n_vehicles, "error":
+                   f"cosim run failed ({done.returncode}): {done.stderr[-500:]}"})  # fmt: skip
+        return
+    s = json.loads((Path(out) / "summary.json").read_text())
+    queue.put({
         "part": "run", "vehicles": n_vehicles, "minutes": minutes,
         "requests_total": s["requests_total"], "wall_time_s": s["wall_time_s"],
         "sim_time_s": s["sim_time_s"],
@@ -145,9 +145,8 @@ def cosim_run(net: str, n_vehicles: int, minutes: float, out: Path) -> dict[str,
         "dispatch_time_p95_s": s["dispatch_time_p95_s"],
         "service_rate": s["service_rate"], "ontime_rate": s["ontime_rate"],
         "process_wall_s": round(process_s, 2),
-        # The largest child so far: exact for the first run, a lower bound after it.
-        "peak_rss_mb": round(max(peak, before) / 1024.0, 1),
-    }  # fmt: skip
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1),
+    })  # fmt: skip
 
 
 def figure(lines: list[dict[str, Any]], fit: dict[str, Any], path: Path) -> None:
@@ -213,8 +212,12 @@ def main() -> int:
             figure(lines, fit, args.figures / "epoch_vs_fleet.png")
         if not args.skip_runs:
             for size in (int(x) for x in args.run_sizes.split(",")):
-                line = cosim_run(net, size, args.run_minutes, Path(tmp) / f"run-{size}")
+                line = run_fresh(cosim_run, net, size, args.run_minutes,
+                                 str(Path(tmp) / f"run-{size}"))  # fmt: skip
                 print(json.dumps(line), flush=True)
+                if "error" in line:
+                    print(f"bench_scaling: error: {line['error']}", file=sys.stderr)
+                    return 1
     return 0
 
 
