@@ -80,7 +80,10 @@ def _child(config: Config, out: str, progress: bool, sumo_options: list[str], co
     tqdm.set_lock(threading.RLock())
     try:
         from cosim.simulation import EpochLoop
+        from cosim.traffic.sumo import SumoKernel
 
+        # An error leaves SUMO as it is: its clean-up could crash before the error is told.
+        SumoKernel.close_after_error = False
         loop = EpochLoop(config, out, progress=progress, sumo_options=sumo_options,
                          stop=lambda: bool(stopping["signal"]))  # fmt: skip
         status = loop.run()

@@ -94,3 +94,80 @@ def test_what_the_loop_does_instead_survives_and_serves_the_orphan(grid3: Path) 
     done = scenario(grid3, "ours")
     assert done.returncode == 0, done.stderr[-1000:]
     assert "orphan served" in done.stdout and "closed" in done.stdout
+
+
+# A customer whose pickup and dropoff fall in one simulation step (links of 5 m at 40 m/s).
+SAME_STEP = r"""
+import sys
+import libsumo as ls
+from cosim.traffic.sumo import SumoKernel, taxi_options, taxi_type_xml
+
+net, add = sys.argv[1:3]
+open(add, "w").write(taxi_type_xml(4))
+k = SumoKernel(net, [], extra_options=[*taxi_options("traci", period_s=30.0),
+                                       "--additional-files", add])
+k.start()
+k.add_taxi("taxi0", "A0A1")
+watch, riding = set(), {}
+k.advance(2, watch, riding)
+ls.person.add("p0", "A1A2", pos=0.0, depart=3)
+ls.person.appendDrivingStage("p0", "A2B2", lines="taxi")
+watch.add("p0")
+k.advance(5, watch, riding)
+k.new_reservations()
+assert k.dispatch("taxi0", [k.reservation_of["p0"], k.reservation_of["p0"]]) is None
+for e in k.advance(60, watch, riding):
+    print(e.kind, e.t_s, e.person, e.taxi, flush=True)
+k.close()
+"""
+
+
+def test_a_ride_within_one_step_is_a_pickup_and_a_dropoff(tmp_path: Path) -> None:
+    """SUMO forgets a customer set down in the step it was picked up in: asking for its
+    vehicle raised (`Person ... is not known`), which ended a 3,000-taxi city run.
+    The kernel reports both events at that step, in the taxi it dispatched."""
+    net = tmp_path / "tiny.net.xml"
+    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3",
+                    "--grid.length", "5", "--default.speed", "40", "-o", str(net)],
+                   check=True, capture_output=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", SAME_STEP, str(net), str(tmp_path / "taxi.add.xml")],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-1000:]
+    events = [line.split() for line in done.stdout.splitlines()]
+    assert [e[0] for e in events] == ["pickup", "dropoff"]
+    assert events[0][1] == events[1][1], "the case needs both in one step"
+    assert {e[3] for e in events} == {"taxi0"}
+
+
+AFTER_ERROR = r"""
+import sys
+import libsumo as ls
+from cosim.traffic.sumo import SumoKernel
+
+SumoKernel.close_after_error = sys.argv[2] == "close"
+try:
+    with SumoKernel(sys.argv[1], []) as k:
+        k.step_to(3)
+        raise ValueError("an error of the loop")
+except ValueError:
+    pass
+try:
+    print("still open at", ls.simulation.getTime(), flush=True)
+except Exception as exc:
+    print("closed:", type(exc).__name__, flush=True)
+"""
+
+
+@pytest.mark.parametrize("mode", ["close", "leave"])
+def test_an_error_leaves_sumo_open_where_the_child_asks(grid3: Path, mode: str) -> None:
+    """SUMO's clean-up can crash and would hide the error that ended the run: the
+    supervised child leaves SUMO as it is (`close_after_error`), other callers close."""
+    done = subprocess.run([sys.executable, "-c", AFTER_ERROR, str(grid3), mode],
+                          capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-1000:]
+    if mode == "close":
+        assert done.stdout.startswith("closed:"), done.stdout
+    else:
+        assert done.stdout.startswith("still open at 3.0"), done.stdout

@@ -163,6 +163,10 @@ class SumoKernel:
     """
 
     _active: SumoKernel | None = None
+    # Whether leaving the kernel on an error closes SUMO. SUMO's clean-up can crash
+    # (with customers in taxis, docs/sumo-notes.md) and would hide the error; the
+    # supervised child, which dies after reporting the error anyway, turns this off.
+    close_after_error = True
 
     def __init__(
         self,
@@ -194,6 +198,8 @@ class SumoKernel:
         self.fleet: set[str] = set()  # taxis added and not yet seen leaving
         self.recorder: TraversalRecorder | None = None  # given every vehicle's link each step
         self.reservation_of: dict[str, str] = {}  # person -> reservation id, once seen
+        self._person_of: dict[str, str] = {}  # reservation id -> person
+        self.taxi_of: dict[str, str] = {}  # person -> the taxi last dispatched to it
 
     @property
     def command(self) -> list[str]:
@@ -226,6 +232,10 @@ class SumoKernel:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        if exc is not None and not SumoKernel.close_after_error:
+            self._started = False
+            SumoKernel._active = None
+            return
         self.close()
 
     @property
@@ -317,6 +327,7 @@ class SumoKernel:
         ]
         for r in out:
             self.reservation_of[r.person] = r.id
+            self._person_of[r.id] = r.person
         return out
 
     def speed_factor(self, vehicle_id: str) -> float:
@@ -396,6 +407,9 @@ class SumoKernel:
             libsumo.vehicle.dispatchTaxi(taxi_id, list(reservation_ids))
         except libsumo.TraCIException as exc:
             return str(exc)
+        for reservation in reservation_ids:
+            if reservation in self._person_of:
+                self.taxi_of[self._person_of[reservation]] = taxi_id
         return None
 
     def next_edges(self, vehicle_ids: Sequence[str]) -> list[str]:
@@ -481,16 +495,25 @@ class SumoKernel:
             libsumo.simulationStep()
             now = sim.getTime()
             self._count()
+            # A customer picked up and set down within this one step has left SUMO before
+            # its pickup is seen, and asking for its vehicle would raise: its pickup is
+            # this step too, in the taxi it was dispatched to ("" under SUMO's own
+            # dispatchers, which we do not see).
+            arrived_persons = sim.getArrivedPersonIDList()
+            delivered = set(arrived_persons)
             for person in [p for p in watch if p in self._present]:
-                taxi = libsumo.person.getVehicle(person)
-                if taxi:
+                if person in delivered:
+                    taxi = self.taxi_of.get(person, "")
+                else:
+                    taxi = libsumo.person.getVehicle(person)
+                if taxi or person in delivered:
                     watch.discard(person)
                     riding[person] = taxi
                     events.append(StepEvent(now, "pickup", person, taxi, self._odo(taxi)))
             self._present.update(sim.getDepartedPersonIDList())
             arrived = sim.getArrivedIDList()
             self._record(now, arrived)
-            for person in sim.getArrivedPersonIDList():
+            for person in arrived_persons:
                 self._present.discard(person)
                 if person in riding:
                     taxi = riding.pop(person)
