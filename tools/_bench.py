@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
 from queue import Empty
 from typing import Any
 
@@ -32,3 +36,16 @@ def run_fresh(target: Any, *args: Any) -> dict[str, Any]:
                 ) from None
     proc.join()
     return result
+
+
+def cosim_cli_run(
+    out: str | Path, sets: list[str]
+) -> tuple[subprocess.CompletedProcess[str], float]:
+    """`cosim run --out OUT --set ...` in a new interpreter; the finished process and
+    its wall time, interpreter start-up and the supervised child included."""
+    args = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    started = time.perf_counter()
+    done = subprocess.run(args, capture_output=True, text=True, check=False)
+    return done, time.perf_counter() - started

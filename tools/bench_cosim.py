@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import run_fresh
+from _bench import cosim_cli_run, run_fresh
 
 KEYS = ["wall_time_s", "sim_time_s", "dispatch_time_p50_s", "dispatch_time_p95_s",
         "service_rate", "ontime_rate", "wait_mean_s", "distance_per_served_km",
@@ -38,12 +37,7 @@ KEYS = ["wall_time_s", "sim_time_s", "dispatch_time_p50_s", "dispatch_time_p95_s
 
 
 def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
-    args = [sys.executable, "-m", "cosim.cli", "run", "--out", str(out)]
-    for s in sets:
-        args += ["--set", s]
-    started = time.perf_counter()
-    done = subprocess.run(args, capture_output=True, text=True, check=False)
-    process_s = time.perf_counter() - started
+    done, process_s = cosim_cli_run(out, sets)
     if done.returncode != 0:
         raise SystemExit(f"{label}: cosim run failed ({done.returncode}): {done.stderr[-500:]}")
     summary = json.loads((out / "summary.json").read_text())

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import run_fresh
+from _bench import cosim_cli_run, run_fresh
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_INPUT = ROOT.parent / "shared" / "data" / "annarbor" / "annarbor_city.osm.xml.gz"
@@ -125,12 +124,7 @@ def cosim_run(net: str, n_vehicles: int, minutes: float, out: str, queue: Any) -
     sets = [f"network.path={net}", f"network.locations={LOCATIONS}",
             f"sim.duration_s={60.0 * minutes!r}",
             "sim.drain_s=0", "dispatch.travel_times=dynamic", *demand_sets(n_vehicles)]  # fmt: skip
-    args = [sys.executable, "-m", "cosim.cli", "run", "--out", out]
-    for s in sets:
-        args += ["--set", s]
-    started = time.perf_counter()
-    done = subprocess.run(args, capture_output=True, text=True, check=False)
-    process_s = time.perf_counter() - started
+    done, process_s = cosim_cli_run(out, sets)
     if done.returncode != 0:
         queue.put({"part": "run", "vehicles": n_vehicles, "error":
                    f"cosim run failed ({done.returncode}): {done.stderr[-500:]}"})  # fmt: skip

@@ -130,7 +130,7 @@ def enumerate_trips(
     late: dict[int, Vehicle] = {}
     shareable = np.zeros((len(snapshot.pool),) * 2, dtype=np.bool_)
     if pairs:
-        first, second = np.array(sorted(pairs), dtype=np.int64).T
+        first, second = np.array(list(pairs), dtype=np.int64).T
         shareable[first, second] = shareable[second, first] = True
     for vi in involved:
         vehicle = snapshot.vehicles[vi]
