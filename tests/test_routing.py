@@ -169,3 +169,32 @@ def test_committed_requests_route_like_new_ones(data: st.DataObject) -> None:
     assert (a is None) == (b is None)
     if a is not None and b is not None:
         assert a.cost_s == b.cost_s
+
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_each_stop_is_on_its_own_requests_link(seed: int) -> None:
+    """With requests committed to the vehicle, every stop still names its own request's
+    origin (pickup) or destination (dropoff): the links the taxi is sent along."""
+    rng = np.random.default_rng(seed)
+    n_on, n_committed, n_new = (int(x) for x in rng.integers([0, 1, 1], 3))
+    xy = rng.uniform(0, 300, size=(1 + n_on + 2 * (n_committed + n_new), 2))
+    leg = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    t_now = 1000.0
+    onboard = tuple(Onboard(Request(f"o{i}", t_now - 200, -1, 100 + i, 100.0, t_now - 100, 1e6),
+                            t_now - 50) for i in range(n_on))  # fmt: skip
+    # Loose limits, so that every instance has a plan; each stop on a link of its own.
+    requests = [Request.make(f"r{i}", t_now, 10 + 2 * i, 11 + 2 * i, 100.0,
+                             max_wait_s=1e6, max_delay_s=1e6)
+                for i in range(n_committed + n_new)]  # fmt: skip
+    vehicle = Vehicle("v", 0, 0.0, 4, onboard, tuple(requests[:n_committed]))
+    problem = build_problem(vehicle, requests[n_committed:], t_now, leg)
+    route = solve(problem)
+    assert route is not None
+    want = {(p.request.id, "dropoff"): p.request.destination for p in onboard}
+    for r in requests:
+        want[(r.id, "pickup")], want[(r.id, "dropoff")] = r.origin, r.destination
+    stops = route_stops(problem, route)
+    assert sorted((s.request_id, s.kind) for s in stops) == sorted(want)
+    for stop in stops:
+        assert stop.link == want[(stop.request_id, stop.kind)]

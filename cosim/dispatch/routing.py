@@ -78,6 +78,7 @@ def build_problem(
     link (node 0) and the links of `stop_links(vehicle, requests)`.
     """
     onboard: tuple[Onboard, ...] = vehicle.onboard
+    links = stop_links(vehicle, requests)  # before the committed join `requests`: it adds them
     requests = [*vehicle.committed, *requests]
     n_on, n_new = len(onboard), len(requests)
     kind = np.array([DROPOFF] * n_on + [PICKUP, DROPOFF] * n_new, dtype=np.int64)
@@ -98,7 +99,7 @@ def build_problem(
         ),
         pick_stop=np.array([-1] * n_on + [n_on + 2 * i for i in range(n_new)], dtype=np.int64),
         capacity=vehicle.capacity,
-        links=stop_links(vehicle, requests),
+        links=links,
         request_ids=tuple(p.request.id for p in onboard) + tuple(r.id for r in requests),
     )
 
