@@ -13,6 +13,7 @@ from cosim.traffic.background import count_vehicles, routed_background
 from cosim.traffic.run import run_background
 from cosim.traffic.speeds import MIN_SPEED_MPS, SpeedSampler
 from cosim.traffic.sumo import SumoKernel
+from cosim.traffic.traversals import TraversalRecorder
 from tests.conftest import ANN_ARBOR_STYLE
 
 NET = ANN_ARBOR_STYLE / "network.net.xml.gz"
@@ -62,6 +63,45 @@ def test_loaded_links_slow_down(style_graph, routes, busy) -> None:
     assert np.all(run.sampler.speeds_mps <= style_graph.speed_limit_mps + 1e-9)
     assert np.all(run.sampler.speeds_mps >= MIN_SPEED_MPS)
     assert run.window_speed_ratio(begin + 600, begin + 900) < 0.95
+
+
+
+def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool) -> list:
+    """A quarter hour of heavy traffic from `begin_s`, five vehicles removed after 300 s."""
+    index = {lid: i for i, lid in enumerate(style_graph.link_ids)}
+    kernel = SumoKernel(NET, style_graph.link_ids, route_files=[path], begin_s=begin_s,
+                        end_s=begin_s + 900, scale=1.0, seed=0)  # fmt: skip
+    kernel.read_every_vehicle = every_vehicle
+    kernel.recorder = rec = TraversalRecorder(index, {})
+    with kernel:
+        kernel.step_to(begin_s + 300)
+        gone = sorted(rec.current)[:5]
+        for v in gone:
+            kernel.remove_vehicle(v)
+        rec.forget(gone)
+        kernel.step_to(begin_s + 900)
+        t = rec.take()
+        still = sorted((v, *s) for v, s in rec.current.items())
+    done = sorted(zip(t.link.tolist(), t.t_in_s.tolist(), t.t_out_s.tolist(),
+                      t.next_link.tolist(), strict=True))  # fmt: skip
+    return [done, still]
+
+
+def test_reading_vehicles_only_when_they_can_have_moved_misses_no_traversal(
+    style_graph, routes, busy
+) -> None:
+    """The kernel reads a vehicle's road again only once it could have left its link
+    (at its fastest lane's limit times its speed factor); in queues and at free flow
+    that gives the same traversals as reading every vehicle every step."""
+    _, path, _ = routes
+    begin = busy.demand.begin_s
+    lazy = _traversals(style_graph, path, begin, every_vehicle=False)
+    every = _traversals(style_graph, path, begin, every_vehicle=True)
+    assert len(every[0]) > 20_000
+    slow = sum(1 for link, t_in, t_out, _ in every[0]
+               if t_out - t_in > 3 * style_graph.link_time_s(meso=True)[link])  # fmt: skip
+    assert slow > 1_000  # queues, not only free flow
+    assert lazy == every
 
 
 def test_empty_roads_at_scale_zero(style_graph, routes) -> None:

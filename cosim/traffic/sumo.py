@@ -20,6 +20,7 @@ has removed must never be read.
 from __future__ import annotations
 
 import contextlib
+import heapq
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -200,6 +201,16 @@ class SumoKernel:
         self.reservation_of: dict[str, str] = {}  # person -> reservation id, once seen
         self._person_of: dict[str, str] = {}  # reservation id -> person
         self.taxi_of: dict[str, str] = {}  # person -> the taxi last dispatched to it
+        # The recorder needs each vehicle's link the step it changes. A vehicle that has
+        # just entered a link cannot leave it sooner than the link takes at its fastest
+        # lane's limit times the vehicle's speed factor, so its road is read again only
+        # from then on (`_record`); True reads every vehicle every step (the reference).
+        self.read_every_vehicle = False
+        self._polled: set[str] = set()  # vehicles whose road is read each step
+        self._due: list[tuple[float, str]] = []  # heap of (time, vehicle): polled from then
+        self._speed_factor: dict[str, float] = {}
+        self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
+        self._step_s = 1.0
 
     @property
     def command(self) -> list[str]:
@@ -255,10 +266,59 @@ class SumoKernel:
             self._record(sim.getTime(), sim.getArrivedIDList())
 
     def _record(self, now: float, arrived: Sequence[str]) -> None:
-        if self.recorder is not None:
-            v = libsumo.vehicle
+        """Give the recorder the roads of the vehicles that may have changed link."""
+        recorder = self.recorder
+        if recorder is None:
+            return
+        v = libsumo.vehicle
+        if self.read_every_vehicle:
             ids = v.getIDList()
-            self.recorder.observe(now, ids, [v.getRoadID(x) for x in ids], arrived)
+            recorder.observe(now, ids, [v.getRoadID(x) for x in ids], arrived)
+            return
+        sim = libsumo.simulation
+        polled, due, factor = self._polled, self._due, self._speed_factor
+        if self._fastest_s is None:  # the first step recorded: every vehicle is read
+            self._fastest_s = self._fastest_link_s(recorder.link_index)
+            for x in v.getIDList():
+                polled.add(x)
+                factor[x] = v.getSpeedFactor(x)
+        for x in sim.getDepartedIDList():
+            polled.add(x)
+            factor[x] = v.getSpeedFactor(x)
+        polled.update(sim.getEndingTeleportIDList())  # a teleport jumps links
+        while due and due[0][0] <= now:
+            polled.add(heapq.heappop(due)[1])
+        for x in arrived:
+            polled.discard(x)
+            factor.pop(x, None)
+        ids, roads = [], []
+        for x in polled:
+            try:
+                roads.append(v.getRoadID(x))
+            except libsumo.TraCIException:  # removed from the simulation
+                continue
+            ids.append(x)
+        polled.intersection_update(ids)
+        recorder.observe(now, ids, roads, arrived)
+        # A vehicle seen on a new link entered it after the last step at the earliest.
+        step_s = self._step_s
+        current = recorder.current
+        for x in ids:
+            state = current.get(x)
+            if state is not None and state[1] == now and state[2]:
+                polled.discard(x)
+                leave_s = now - step_s + self._fastest_s[state[0]] / factor.get(x, 2.0)
+                heapq.heappush(due, (leave_s - 1e-6, x))
+
+    def _fastest_link_s(self, link_index: dict[str, int]) -> NDArray[np.float64]:
+        """Each link's length over the speed limit of its fastest lane (s), by index."""
+        lane = libsumo.lane
+        out = np.zeros(max(link_index.values(), default=-1) + 1)
+        for e, i in link_index.items():
+            lanes = [f"{e}_{k}" for k in range(libsumo.edge.getLaneNumber(e))]
+            out[i] = lane.getLength(lanes[0]) / max(lane.getMaxSpeed(x) for x in lanes)
+        self._step_s = float(libsumo.simulation.getDeltaT())
+        return out
 
     # ------------------------------------------------------------------ fleet
     def add_vehicle(self, vehicle_id: str, edges: Sequence[str], depart_s: float) -> None:
