@@ -73,12 +73,20 @@ class TrafficConfig:
     # background instead of the synthetic one; trips are routed once and cached. With
     # them, background_scale defaults to 1 (their own volume).
     route_files: tuple[str, ...] = ()
-    # SUMO's --routing-algorithm, for SUMO's own routing of taxis: in every dispatchTaxi
-    # of our policies, and all of the work of its built-in dispatchers. "astar" answered
-    # 3,000 random route queries on the default network 1.35 times as fast as "dijkstra",
-    # but may pick another of two equal routes; the default stays "dijkstra", which all
-    # runs made before this key existed used.
-    routing_algorithm: str = "dijkstra"
+    # The link weights SUMO's own router uses for taxis: "adapted" (SUMO's default:
+    # every link's mean speed, averaged each second over 180 s) or "free_flow" (the
+    # speed limits; no per-step averaging). SUMO routes all of its built-in dispatchers'
+    # work, but for our policies only the route `dispatchTaxi` computes and the loop then
+    # replaces, and the rare fallback when SUMO refuses the planner's route. Averaging
+    # every link each second cost the default run a third of SUMO's step time, so "auto"
+    # is "free_flow" for our policies and "adapted" for SUMO's (README, "Scale").
+    sumo_weights: str = "auto"
+    # SUMO's --routing-algorithm for that routing. "astar" answered 3,000 random route
+    # queries on the default network 1.35 times as fast as "dijkstra" but may pick
+    # another of two equal routes; "CH" (contraction hierarchies) is fastest on fixed
+    # weights but rebuilds itself whenever they change, so it needs "free_flow". "auto"
+    # is "CH" on free-flow weights and "dijkstra" (SUMO's default) on adapted ones.
+    routing_algorithm: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -174,10 +182,24 @@ class Config:
         they existed: what identifies a scenario, so that earlier results (and caches)
         keep their ids."""
         data = self.to_dict()
+        # "auto" is hashed as what it stands for: the same SUMO options, the same id.
+        data["traffic"]["sumo_weights"], data["traffic"]["routing_algorithm"] = (
+            self.sumo_routing()
+        )
         for (section, key), unused in _UNHASHED_WHEN.items():
             if data[section].get(key) == unused:
                 del data[section][key]
         return data
+
+    def sumo_routing(self) -> tuple[str, str]:
+        """SUMO's link weights and routing algorithm for taxis, "auto" resolved
+        (the `traffic` keys' comments)."""
+        weights, algorithm = self.traffic.sumo_weights, self.traffic.routing_algorithm
+        if weights == "auto":
+            weights = "adapted" if POLICIES[self.dispatch.policy].builtin else "free_flow"
+        if algorithm == "auto":
+            algorithm = "CH" if weights == "free_flow" else "dijkstra"
+        return weights, algorithm
 
     def run_id(self) -> str:
         """A short hash of the canonical configuration: same scenario, same id."""
@@ -204,6 +226,7 @@ _PATH_KEYS = {("network", "path"), ("network", "locations"), ("demand", "source"
               ("traffic", "route_files")}  # fmt: skip
 _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("traffic", "route_files"): (), ("traffic", "routing_algorithm"): "dijkstra",
+    ("traffic", "sumo_weights"): "adapted",
     ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
     ("partition", "link_rule"): "predictive", ("partition", "init"): "kmeans",
     ("partition", "centre"): "mean", ("partition", "split_merge"): 150,
@@ -244,7 +267,8 @@ _CHOICES = {
     ("demand", "profile"): ("evening_peak", "flat"),
     ("dispatch", "travel_times"): ("dynamic", "static", "predictive", "oracle"),
     ("dispatch", "policy"): tuple(POLICIES),
-    ("traffic", "routing_algorithm"): ("dijkstra", "astar"),
+    ("traffic", "routing_algorithm"): ("auto", "dijkstra", "astar", "CH"),
+    ("traffic", "sumo_weights"): ("auto", "adapted", "free_flow"),
     ("partition", "coarsening"): ("none", "ess"),
     ("partition", "link_rule"): ("predictive", "travel_time"),
     ("partition", "init"): ("kmeans", "single"),
@@ -416,6 +440,11 @@ def _check_consistency(config: Config, origin: str) -> None:
         raise ConfigError(f"{origin}: demand.end_s must be after demand.begin_s")
     if d.mod_share == 0:
         raise ConfigError(f"{origin}: demand.mod_share must be positive")
+    if config.sumo_routing() == ("adapted", "CH"):
+        raise ConfigError(
+            f"{origin}: traffic.routing_algorithm = CH needs traffic.sumo_weights = "
+            "free_flow: CH rebuilds its hierarchy every time adapted weights change"
+        )
     if d.training_seed == d.seed and disp.policy == "dpgmm":
         raise ConfigError(
             f"{origin}: demand.training_seed must differ from demand.seed ({d.seed}): "

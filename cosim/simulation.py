@@ -92,7 +92,7 @@ from cosim.ledger import Ledger, Record, State
 from cosim.paths import TravelTimeOracle
 from cosim.traffic.background import routed_background, user_background
 from cosim.traffic.speeds import SpeedSampler
-from cosim.traffic.sumo import SumoKernel, Taxi, fleet_run_options
+from cosim.traffic.sumo import SumoKernel, Taxi, fleet_run_options, routing_options
 from cosim.traffic.traversals import (
     TRAVERSALS_FILE,
     TraversalRecorder,
@@ -209,11 +209,12 @@ class EpochLoop:
         if disp.travel_times in PROFILE_MODES and not spec.builtin:
             self.profile = load_profile(profile_path(cfg), graph)
         policy = None if spec.builtin else self._policy(demand, spec)
+        weights, algorithm = cfg.sumo_routing()
         options = fleet_run_options(
             ensure_output_dir(self.out / "sumo"), dispatcher=spec.sumo_algorithm,
             period_s=disp.epoch_s, capacity=cfg.fleet.capacity, speed_dev=cfg.fleet.speed_dev,
             extra=["--time-to-teleport", repr(cfg.traffic.teleport_after_s or -1.0),
-                   "--routing-algorithm", cfg.traffic.routing_algorithm, *self.sumo_options],
+                   *routing_options(weights=weights, algorithm=algorithm), *self.sumo_options],
         )  # fmt: skip
         kernel = SumoKernel(
             demand.net_path, ids, route_files=routes, begin_s=begin - cfg.traffic.warmup_s,

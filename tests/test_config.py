@@ -54,14 +54,20 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
                          "dispatch.travel_times=static", "sim.seed=0", "demand.seed=0"],
     }  # fmt: skip
     # The study pins the partition it ran with (studies/congestion.toml).
+    # and SUMO's link weights then.
     earlier_partition = ["partition.coarsening=none", "partition.learn_hyper=false",
                          "partition.link_rule=predictive", "partition.init=kmeans",
-                         "partition.centre=mean", "partition.split_merge=150"]  # fmt: skip
+                         "partition.centre=mean", "partition.split_merge=150",
+                         "traffic.sumo_weights=adapted"]  # fmt: skip
     for run_id, sets in committed.items():
         sets = [*sets, *earlier_partition]
         assert load_config(None, sets).run_id() == run_id
         astar = load_config(None, [*sets, "traffic.routing_algorithm=astar"])
         assert astar.run_id() != run_id
+        dijkstra = load_config(None, [*sets, "traffic.routing_algorithm=dijkstra"])
+        assert dijkstra.run_id() == run_id  # what "auto" is on adapted weights
+        free_flow = load_config(None, [*sets, "traffic.sumo_weights=free_flow"])
+        assert free_flow.run_id() != run_id
         fewer = load_config(None, [*sets, "partition.split_merge=50"])
         assert fewer.run_id() != run_id
 
@@ -77,7 +83,8 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
         ("demand.mod_share=1.5", "demand.mod_share must be between 0 and 1"),
         ("traffic.background_scale=-1", "must not be negative"),
         ("dispatch.travel_times=sometimes", "must be one of dynamic, static"),
-        ("traffic.routing_algorithm=CH", "must be one of dijkstra, astar"),
+        ("traffic.routing_algorithm=bfs", "must be one of auto, dijkstra, astar, CH"),
+        ("traffic.sumo_weights=live", "must be one of auto, adapted, free_flow"),
         ("demand.strict=yes", "must be true or false"),
         ("demand.seed=-1", "must not be negative"),
         ("fleet.size=1" + "0" * 400, "too large|sensible size"),
@@ -89,6 +96,19 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
 def test_bad_values(override: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_config(None, [override])
+
+
+def test_sumo_routes_our_taxis_at_free_flow_and_its_own_dispatchers_as_before() -> None:
+    assert load_config(None, []).sumo_routing() == ("free_flow", "CH")
+    sumo = load_config(None, ["dispatch.policy=sumo:greedyShared"])
+    assert sumo.sumo_routing() == ("adapted", "dijkstra")
+    pinned = ["dispatch.policy=sumo:greedyShared", "traffic.sumo_weights=adapted",
+              "traffic.routing_algorithm=dijkstra"]  # fmt: skip
+    assert load_config(None, pinned).run_id() == sumo.run_id()
+    assert load_config(None, ["traffic.routing_algorithm=dijkstra"]).sumo_routing() == (
+        "free_flow", "dijkstra")  # fmt: skip
+    with pytest.raises(ConfigError, match=r"CH needs traffic\.sumo_weights = free_flow"):
+        load_config(None, ["traffic.sumo_weights=adapted", "traffic.routing_algorithm=CH"])
 
 
 def test_bad_files(tmp_path: Path) -> None:

@@ -106,6 +106,14 @@ def test_pickups_and_dropoffs_match_sumo(reactive_run: Path) -> None:
         assert wait == pytest.approx(float(r["wait_s"]), abs=0.02)
 
 
+def test_our_taxis_are_routed_by_sumo_on_free_flow_weights(reactive_run: Path) -> None:
+    """traffic.sumo_weights and routing_algorithm "auto": SUMO's per-second averaging
+    of link speeds is off and CH routes (SUMO heads its outputs with its options)."""
+    head = (reactive_run / "sumo" / "tripinfo.xml").read_text()[:20000]
+    assert '<routing-algorithm value="CH"/>' in head
+    assert '<device.rerouting.adaptation-interval value="0"/>' in head
+
+
 def test_the_idle_share_leaves_out_the_taxis_sumo_has_carrying(reactive_run: Path) -> None:
     """At each epoch a taxi SUMO has a rider in is not idle (one boarding at that very
     instant may not show yet); the summary's mean is over the request window's epochs."""
@@ -158,7 +166,9 @@ def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path
             + summary["requests_unfinished"]) == summary["requests_total"]  # fmt: skip
     assert "served" in result.stdout  # the table
     # SUMO heads its outputs with the options it ran with.
-    assert '<routing-algorithm value="astar"/>' in (out / "sumo" / "tripinfo.xml").read_text()
+    head = (out / "sumo" / "tripinfo.xml").read_text()[:20000]
+    assert '<routing-algorithm value="astar"/>' in head
+    assert "adaptation-interval" not in head  # SUMO's own dispatcher keeps adapted weights
     rides = sumo_rides(out)
     for r in read_requests(out):
         if r["status"] == "served":

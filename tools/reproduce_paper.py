@@ -83,6 +83,8 @@ PARTITION_KEYS = ("mape", "k", "tt_dp", "tt_km", "std_dp", "std_km")
 # partition rows of the table are today's. A --set of the same key wins.
 EARLIER_PARTITION = {f"partition.{key}": value if isinstance(value, str) else json.dumps(value)
                      for key, value in earlier_values("partition").items()}  # fmt: skip
+# And SUMO routed their taxis on its adapted link weights (traffic.sumo_weights).
+EARLIER_SUMO = {"traffic.sumo_weights": earlier_values("traffic")["sumo_weights"]}
 
 
 def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
@@ -120,7 +122,8 @@ def _partition_rows(seeds: Sequence[int], sets: list[str], cache: Path
 def _sweep_file(path: Path, seeds: Sequence[int], w_r: Sequence[float], fleets: Sequence[int],
                 sets: list[str]) -> Path:  # fmt: skip
     pairs = dict(s.split("=", 1) for s in sets)
-    pairs = {**{k: v for k, v in EARLIER_PARTITION.items() if k not in pairs}, **pairs}
+    earlier = {**EARLIER_PARTITION, **EARLIER_SUMO}
+    pairs = {**{k: v for k, v in earlier.items() if k not in pairs}, **pairs}
     fixed = "\n".join(f'"{k}" = {_literal(v)}' for k, v in pairs.items())
     positive = [float(w) for w in w_r if w != 0]
     text = f"""seeds = {list(seeds)}

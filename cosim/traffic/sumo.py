@@ -79,6 +79,15 @@ def taxi_options(dispatcher: str, *, period_s: float) -> list[str]:
     ]  # fmt: skip
 
 
+def routing_options(*, weights: str, algorithm: str) -> list[str]:
+    """SUMO options for its own routing of taxis: `weights` "adapted" (SUMO's default,
+    averaged link speeds) or "free_flow", and its --routing-algorithm."""
+    options = ["--routing-algorithm", algorithm]
+    if weights == "free_flow":  # an interval of 0 turns the averaging off
+        options += ["--device.rerouting.adaptation-interval", "0"]
+    return options
+
+
 def fleet_run_options(
     out_dir: Path, *, dispatcher: str, period_s: float, capacity: int,
     speed_dev: float = 0.1, extra: Sequence[str] = (),
