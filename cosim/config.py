@@ -83,9 +83,10 @@ class TrafficConfig:
     sumo_weights: str = "auto"
     # SUMO's --routing-algorithm for that routing. "astar" answered 3,000 random route
     # queries on the default network 1.35 times as fast as "dijkstra" but may pick
-    # another of two equal routes; "CH" (contraction hierarchies) is fastest on fixed
-    # weights but rebuilds itself whenever they change, so it needs "free_flow". "auto"
-    # is "CH" on free-flow weights and "dijkstra" (SUMO's default) on adapted ones.
+    # another of two equal routes. "CH" (contraction hierarchies) took the default run
+    # from 70.7 s to 60.7 s on free-flow weights, but rebuilds itself whenever weights
+    # change, so it needs "free_flow", and it does not see a lane closed during the run
+    # (SUMO then aborted, tests/test_faults.py). "auto" is "dijkstra", SUMO's default.
     routing_algorithm: str = "auto"
 
 
@@ -198,7 +199,7 @@ class Config:
         if weights == "auto":
             weights = "adapted" if POLICIES[self.dispatch.policy].builtin else "free_flow"
         if algorithm == "auto":
-            algorithm = "CH" if weights == "free_flow" else "dijkstra"
+            algorithm = "dijkstra"
         return weights, algorithm
 
     def run_id(self) -> str:

@@ -99,14 +99,14 @@ def test_bad_values(override: str, message: str) -> None:
 
 
 def test_sumo_routes_our_taxis_at_free_flow_and_its_own_dispatchers_as_before() -> None:
-    assert load_config(None, []).sumo_routing() == ("free_flow", "CH")
+    assert load_config(None, []).sumo_routing() == ("free_flow", "dijkstra")
     sumo = load_config(None, ["dispatch.policy=sumo:greedyShared"])
     assert sumo.sumo_routing() == ("adapted", "dijkstra")
     pinned = ["dispatch.policy=sumo:greedyShared", "traffic.sumo_weights=adapted",
               "traffic.routing_algorithm=dijkstra"]  # fmt: skip
     assert load_config(None, pinned).run_id() == sumo.run_id()
-    assert load_config(None, ["traffic.routing_algorithm=dijkstra"]).sumo_routing() == (
-        "free_flow", "dijkstra")  # fmt: skip
+    assert load_config(None, ["traffic.routing_algorithm=CH"]).sumo_routing() == (
+        "free_flow", "CH")  # fmt: skip
     with pytest.raises(ConfigError, match=r"CH needs traffic\.sumo_weights = free_flow"):
         load_config(None, ["traffic.sumo_weights=adapted", "traffic.routing_algorithm=CH"])
 
