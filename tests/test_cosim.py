@@ -355,3 +355,36 @@ def test_the_floor_drives_the_runs_taxi_routes_without_dispatching(reactive_run:
         moved = {row["vehicle"] for row in csv.DictReader(stream) if row["vehicle"]}
     assert line["taxis_on_fixed_routes"] == len(moved) > 0
     assert line["vehicles_inserted"] > len(moved) and line["wall_time_s"] > 0
+
+
+def test_parked_taxis_left_unread_until_rerouted_miss_no_traversal(
+    small_town: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The kernel does not read a taxi on its route's last link (parked) until it is
+    dispatched or driven again: the same traversals as reading every vehicle every
+    step, with far fewer reads of the taxis."""
+    import libsumo
+
+    from cosim.traffic.sumo import SumoKernel
+    from cosim.traffic.traversals import TRAVERSALS_FILE
+
+    road_id = libsumo.vehicle.getRoadID
+    rows, taxi_reads = {}, {}
+    for every in (True, False):
+        reads = [0]
+
+        def counted(vehicle: str, reads: list[int] = reads) -> str:
+            reads[0] += vehicle.startswith("taxi")
+            return road_id(vehicle)
+
+        monkeypatch.setattr(libsumo.vehicle, "getRoadID", counted)
+        monkeypatch.setattr(SumoKernel, "read_every_vehicle", every)
+        out = tmp_path / ("every" if every else "lazy")
+        assert EpochLoop(town_config(small_town), out, progress=False).run() == "complete"
+        with gzip.open(out / TRAVERSALS_FILE, "rt") as stream:
+            rows[every] = sorted(stream.read().splitlines()[1:])
+        taxi_reads[every] = reads[0]
+    taxi_rows = [r for r in rows[True] if r.split(",")[3].startswith("taxi")]
+    assert len(rows[True]) > 1_000 and taxi_rows
+    assert rows[False] == rows[True]
+    assert taxi_reads[False] < 0.5 * taxi_reads[True]

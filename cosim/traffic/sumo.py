@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import libsumo
 import numpy as np
@@ -173,6 +174,7 @@ class SumoKernel:
     """
 
     _active: SumoKernel | None = None
+    read_every_vehicle = False  # see __init__
     # Whether leaving the kernel on an error closes SUMO. SUMO's clean-up can crash
     # (with customers in taxis, docs/sumo-notes.md) and would hide the error; the
     # supervised child, which dies after reporting the error anyway, turns this off.
@@ -213,9 +215,13 @@ class SumoKernel:
         # The recorder needs each vehicle's link the step it changes. A vehicle that has
         # just entered a link cannot leave it sooner than the link takes at its fastest
         # lane's limit times the vehicle's speed factor, so its road is read again only
-        # from then on (`_record`); True reads every vehicle every step (the reference).
-        self.read_every_vehicle = False
+        # from then on (`_record`). A taxi on the last link of its route (an idle one,
+        # parked) cannot leave it until we give it another route (`_rerouted`), so it is
+        # not read until then. (SUMO meso reports no stop for parked taxis.)
+        # `read_every_vehicle` reads every vehicle every step (the reference); it is a
+        # class attribute so that a test can set it for a whole run.
         self._polled: set[str] = set()  # vehicles whose road is read each step
+        self._route_end: dict[str, str] = {}  # taxi -> its route's last link, if only once
         self._due: list[tuple[float, str]] = []  # heap of (time, vehicle): polled from then
         self._speed_factor: dict[str, float] = {}
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
@@ -291,15 +297,19 @@ class SumoKernel:
             for x in v.getIDList():
                 polled.add(x)
                 factor[x] = v.getSpeedFactor(x)
+        route_end = self._route_end
         for x in sim.getDepartedIDList():
             polled.add(x)
             factor[x] = v.getSpeedFactor(x)
+            if x in self.fleet:
+                route_end[x] = self._last_link(x)
         polled.update(sim.getEndingTeleportIDList())  # a teleport jumps links
         while due and due[0][0] <= now:
             polled.add(heapq.heappop(due)[1])
         for x in arrived:
             polled.discard(x)
             factor.pop(x, None)
+            route_end.pop(x, None)
         ids, roads = [], []
         for x in polled:
             try:
@@ -312,9 +322,13 @@ class SumoKernel:
         # A vehicle seen on a new link entered it after the last step at the earliest.
         step_s = self._step_s
         current = recorder.current
-        for x in ids:
+        for x, road in zip(ids, roads, strict=True):
             state = current.get(x)
-            if state is not None and state[1] == now and state[2]:
+            if state is None or state[1] != now:
+                continue
+            if route_end.get(x) == road:
+                polled.discard(x)  # parked for good, until `_rerouted`
+            elif state[2]:
                 polled.discard(x)
                 leave_s = now - step_s + self._fastest_s[state[0]] / factor.get(x, 2.0)
                 heapq.heappush(due, (leave_s - 1e-6, x))
@@ -476,10 +490,29 @@ class SumoKernel:
             libsumo.vehicle.dispatchTaxi(taxi_id, list(reservation_ids))
         except libsumo.TraCIException as exc:
             return str(exc)
+        finally:
+            self._rerouted(taxi_id)
         for reservation in reservation_ids:
             if reservation in self._person_of:
                 self.taxi_of[self._person_of[reservation]] = taxi_id
         return None
+
+    def _rerouted(self, taxi_id: str) -> None:
+        """The taxi's route may have changed: read its road every step again."""
+        if self._fastest_s is None:  # recording has not begun: every vehicle is read
+            return
+        self._polled.add(taxi_id)
+        self._route_end[taxi_id] = self._last_link(taxi_id)
+
+    @staticmethod
+    def _last_link(vehicle_id: str) -> str:
+        """The last link of the vehicle's route if the route has it only once, else ""
+        (a route that loops back to it may still leave it)."""
+        try:
+            route = libsumo.vehicle.getRoute(vehicle_id)
+        except libsumo.TraCIException:
+            return ""
+        return route[-1] if route and route.count(route[-1]) == 1 else ""
 
     def next_edges(self, vehicle_ids: Sequence[str]) -> list[str]:
         """Each vehicle's next edge on its route ("" at its last edge, or if it is gone)."""
@@ -513,6 +546,14 @@ class SumoKernel:
         """
         v = libsumo.vehicle
         before = [x for x in v.getStops(taxi_id) if x.arrival < 0]
+        try:
+            return self._drive(taxi_id, edges, before)
+        finally:
+            self._rerouted(taxi_id)
+
+    def _drive(self, taxi_id: str, edges: Sequence[str], before: list[Any]) -> str | None:
+        """`drive`, given the stops the taxi had not reached (`before`)."""
+        v = libsumo.vehicle
         try:
             v.setRoute(taxi_id, list(edges))
             if not v.isRouteValid(taxi_id):  # a link closed to taxis, say: SUMO's router knows
