@@ -86,7 +86,9 @@ class TrafficConfig:
     # another of two equal routes. "CH" (contraction hierarchies) took the default run
     # from 70.7 s to 60.7 s on free-flow weights, but rebuilds itself whenever weights
     # change, so it needs "free_flow", and it does not see a lane closed during the run
-    # (SUMO then aborted, tests/test_faults.py). "auto" is "dijkstra", SUMO's default.
+    # (SUMO then aborted, tests/test_faults.py). "auto" is "astar" on free-flow weights
+    # (its distance bound is tightest there: dispatchTaxi took 35-45% less time than
+    # with "dijkstra", README "Scale") and "dijkstra", SUMO's default, on adapted ones.
     routing_algorithm: str = "auto"
 
 
@@ -199,7 +201,7 @@ class Config:
         if weights == "auto":
             weights = "adapted" if POLICIES[self.dispatch.policy].builtin else "free_flow"
         if algorithm == "auto":
-            algorithm = "dijkstra"
+            algorithm = "astar" if weights == "free_flow" else "dijkstra"
         return weights, algorithm
 
     def run_id(self) -> str:

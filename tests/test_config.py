@@ -99,7 +99,7 @@ def test_bad_values(override: str, message: str) -> None:
 
 
 def test_sumo_routes_our_taxis_at_free_flow_and_its_own_dispatchers_as_before() -> None:
-    assert load_config(None, []).sumo_routing() == ("free_flow", "dijkstra")
+    assert load_config(None, []).sumo_routing() == ("free_flow", "astar")
     sumo = load_config(None, ["dispatch.policy=sumo:greedyShared"])
     assert sumo.sumo_routing() == ("adapted", "dijkstra")
     pinned = ["dispatch.policy=sumo:greedyShared", "traffic.sumo_weights=adapted",
