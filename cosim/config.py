@@ -85,8 +85,8 @@ class TrafficConfig:
     # queries on the default network 1.35 times as fast as "dijkstra" but may pick
     # another of two equal routes. "CH" (contraction hierarchies) took the default run
     # from 70.7 s to 60.7 s on free-flow weights, but rebuilds itself whenever weights
-    # change, so it needs "free_flow", and it does not see a lane closed during the run
-    # (SUMO then aborted, tests/test_faults.py). "auto" is "astar" on free-flow weights
+    # change, so it needs "free_flow"; and with it SUMO aborted after a lane was closed
+    # during the run (tests/test_faults.py). "auto" is "astar" on free-flow weights
     # (its distance bound is tightest there: dispatchTaxi took 35-45% less time than
     # with "dijkstra", README "Scale") and "dijkstra", SUMO's default, on adapted ones.
     routing_algorithm: str = "auto"
