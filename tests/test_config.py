@@ -53,14 +53,14 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
         "afb25f379f0c": ["traffic.background_scale=0.0", "dispatch.policy=reactive",
                          "dispatch.travel_times=static", "sim.seed=0", "demand.seed=0"],
     }  # fmt: skip
-    # The study pins the partition it ran with (studies/congestion.toml).
-    # and SUMO's link weights then.
-    earlier_partition = ["partition.coarsening=none", "partition.learn_hyper=false",
+    # The study pins the partition and SUMO's link weights it ran with
+    # (studies/congestion.toml).
+    earlier = ["partition.coarsening=none", "partition.learn_hyper=false",
                          "partition.link_rule=predictive", "partition.init=kmeans",
                          "partition.centre=mean", "partition.split_merge=150",
                          "traffic.sumo_weights=adapted"]  # fmt: skip
     for run_id, sets in committed.items():
-        sets = [*sets, *earlier_partition]
+        sets = [*sets, *earlier]
         assert load_config(None, sets).run_id() == run_id
         astar = load_config(None, [*sets, "traffic.routing_algorithm=astar"])
         assert astar.run_id() != run_id

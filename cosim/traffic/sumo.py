@@ -26,7 +26,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
 
 import libsumo
 import numpy as np
@@ -544,16 +543,15 @@ class SumoKernel:
         as it is. If they do not come back exactly, the caller dispatches the taxi
         again, which restores SUMO's own route and stops (docs/sumo-notes.md).
         """
-        v = libsumo.vehicle
-        before = [x for x in v.getStops(taxi_id) if x.arrival < 0]
         try:
-            return self._drive(taxi_id, edges, before)
+            return self._drive(taxi_id, edges)
         finally:
             self._rerouted(taxi_id)
 
-    def _drive(self, taxi_id: str, edges: Sequence[str], before: list[Any]) -> str | None:
-        """`drive`, given the stops the taxi had not reached (`before`)."""
+    def _drive(self, taxi_id: str, edges: Sequence[str]) -> str | None:
+        """`drive`, without the bookkeeping of the route's change."""
         v = libsumo.vehicle
+        before = [x for x in v.getStops(taxi_id) if x.arrival < 0]
         try:
             v.setRoute(taxi_id, list(edges))
             if not v.isRouteValid(taxi_id):  # a link closed to taxis, say: SUMO's router knows
