@@ -197,6 +197,18 @@ class TravelTimeOracle:
                                  self._td_bin_s, idx, limits, deadlines, ptr, flat,
                                  early)  # fmt: skip
 
+    def paired(self, sources: ArrayLike, targets: ArrayLike) -> FloatArray:
+        """The cost from each source to its own target (element-wise), on the static
+        weights: one reverse search per target, stopped once its source is settled."""
+        src = self._indices(sources)
+        dst = self._indices(targets)
+        if src.size != dst.size:
+            raise ValueError(f"{src.size} sources for {dst.size} targets")
+        if src.size == 0:
+            return np.zeros(0)
+        rows = self.to_links_within(dst, np.inf, [src[k:k + 1] for k in range(src.size)])
+        return rows[np.arange(src.size), src]
+
     def between(
         self, sources: ArrayLike, targets: ArrayLike, *, limit_s: float = np.inf
     ) -> FloatArray:

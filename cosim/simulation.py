@@ -435,18 +435,22 @@ class EpochLoop:
         if not new:
             return 0
         origins = [self.link_index[r.origin] for r in new]
-        truth = self.truth.from_links(origins)
-        plan = truth if self.plan_oracle is self.truth else self.plan_oracle.from_links(origins)
+        destinations = [self.link_index[r.destination] for r in new]
+        # One search per request, stopped at its destination: a full search from each
+        # origin took 2.7 of a default run's 58 s (py-spy), for one entry each.
+        truth = self.truth.paired(origins, destinations)
+        plan = (truth if self.plan_oracle is self.truth
+                else self.plan_oracle.paired(origins, destinations))  # fmt: skip
         truth_link = self.truth.link_time_s
         plan_link = self.plan_oracle.link_time_s
         joined = sum(r.state is State.FUTURE for r in new)
         for i, r in enumerate(new):
-            o, d = origins[i], self.link_index[r.destination]
+            o = origins[i]
             # The customer waits at the start of the origin link; the graph measures from
             # its end. The ride covers the origin link too, so the direct time does; the
             # planner, picking up at the link's end, gets the link's time to do so.
             self.emit(Joined(
-                t_s, r.id, float(truth_link[o] + truth[i, d]), float(plan[i, d]),
+                t_s, r.id, float(truth_link[o] + truth[i]), float(plan[i]),
                 r.t_request_s + self.config.dispatch.max_wait_s + float(plan_link[o]),
             ))  # fmt: skip
         return joined

@@ -61,6 +61,25 @@ def test_forward_reverse_between_match_networkx(case: tuple[LinkGraph, np.ndarra
 
 
 @settings(max_examples=60, deadline=None)
+@given(random_graphs(), st.data())
+def test_paired_costs_match_networkx(case: tuple[LinkGraph, np.ndarray], data: st.DataObject
+                                     ) -> None:  # fmt: skip
+    graph, speeds = case
+    oracle = TravelTimeOracle(graph)
+    oracle.set_speeds(speeds)
+    ref = _reference(graph, speeds)
+    links = st.integers(0, graph.n_links - 1)
+    sources = np.array(data.draw(st.lists(links, max_size=12)), dtype=np.int64)
+    targets = np.array(data.draw(st.lists(links, min_size=sources.size, max_size=sources.size)),
+                       dtype=np.int64)  # fmt: skip
+    # Unreachable pairs (inf) included; a pair repeated, or a link its own target, too.
+    np.testing.assert_allclose(oracle.paired(sources, targets), ref[sources, targets],
+                               rtol=1e-9)  # fmt: skip
+    with pytest.raises(ValueError, match="sources for"):
+        oracle.paired([0], [])
+
+
+@settings(max_examples=60, deadline=None)
 @given(random_graphs(), st.floats(0.0, 100.0))
 def test_bounded_search(case: tuple[LinkGraph, np.ndarray], limit_s: float) -> None:
     graph, _ = case

@@ -309,21 +309,23 @@ class SumoKernel:
             polled.discard(x)
             factor.pop(x, None)
             route_end.pop(x, None)
-        ids, roads = [], []
+        ids, roads, gone = [], [], []
+        road_of = v.getRoadID
         for x in polled:
             try:
-                roads.append(v.getRoadID(x))
+                roads.append(road_of(x))
             except libsumo.TraCIException:  # removed from the simulation
+                gone.append(x)
                 continue
             ids.append(x)
-        polled.intersection_update(ids)
-        recorder.observe(now, ids, roads, arrived)
+        polled.difference_update(gone)
+        moved = recorder.observe(now, ids, roads, arrived)
         # A vehicle seen on a new link entered it after the last step at the earliest.
         step_s = self._step_s
         current = recorder.current
-        for x, road in zip(ids, roads, strict=True):
+        for x, road in moved:
             state = current.get(x)
-            if state is None or state[1] != now:
+            if state is None:  # arrived this step
                 continue
             if route_end.get(x) == road:
                 polled.discard(x)  # parked for good, until `_rerouted`

@@ -84,9 +84,11 @@ class TraversalRecorder:
         self._next: list[int] = []
 
     def observe(self, t_s: float, vehicles: Sequence[str], roads: Sequence[str],
-                arrived: Iterable[str] = ()) -> None:  # fmt: skip
-        """One step: each vehicle's road now; `arrived` left the simulation this step."""
+                arrived: Iterable[str] = ()) -> list[tuple[str, str]]:  # fmt: skip
+        """One step: each vehicle's road now; `arrived` left the simulation this step.
+        Returns the (vehicle, road) of those first seen on a link, or on a new one."""
         current, index = self.current, self.link_index
+        moved: list[tuple[str, str]] = []
         for vehicle, road in zip(vehicles, roads, strict=True):
             link = index.get(road)
             if link is None:
@@ -94,6 +96,7 @@ class TraversalRecorder:
             now = current.get(vehicle)
             if now is None:
                 current[vehicle] = (link, t_s, False)
+                moved.append((vehicle, road))
             elif now[0] != link:
                 if now[2]:
                     self._link.append(now[0])
@@ -102,8 +105,10 @@ class TraversalRecorder:
                     self._vehicle.append(self.fleet.get(vehicle, BACKGROUND))
                     self._next.append(link)
                 current[vehicle] = (link, t_s, True)
+                moved.append((vehicle, road))
         for vehicle in arrived:
             current.pop(vehicle, None)
+        return moved
 
     def take(self) -> Traversals:
         """The traversals finished since the last call."""
