@@ -87,7 +87,7 @@ def _partition(args: argparse.Namespace) -> int:
         if not network.exists():
             raise CosimError(f"{args.network}: no such network (import one with cosim import-net)")
     out = Path(args.out) if args.out else Path("results") / "partition" / config.run_id()
-    result = run_partition(config, network=network, progress=True)
+    result = run_partition(config, network=network, progress=True, chains=args.chains)
     write_partition(result, out)
     write_text_atomic(out / "config.toml", dumps(config))
     s = result.summary
@@ -129,6 +129,7 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
         change = 100.0 * (a - b) / b
         return f"{a:.1f} s vs {b:.1f} s ({abs(change):.1f}% {'lower' if change < 0 else 'higher'})"
 
+    chains = dp.get("chains", [])
     posterior = dp.get("posterior_k", {})
     spread = (f"; components over the chain's second half: {min(map(int, posterior))}-"
               f"{max(map(int, posterior))}" if posterior else "")  # fmt: skip
@@ -143,6 +144,15 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
         ("the same vs EM-GMM in the MDS space", "-", versus("mean_tt_to_center_s", em)),
         ("per-cluster std vs k-means", "11.82 s vs 16.88 s", versus("std_cluster_tt_s", kmeans)),
     ]  # fmt: skip
+    if len(chains) > 1:
+        import statistics
+
+        comps = [c["components"] for c in chains]
+        large = ", ".join(str(c["regions"]) for c in chains)
+        rows.append((f"components at the last sweep over {len(chains)} chains "
+                     f"(of at least {dp['min_region_points']} trip ends)", "-",
+                     f"{', '.join(map(str, comps))} ({large}); mean {statistics.mean(comps):.1f}, "
+                     f"sd {statistics.stdev(comps):.1f}"))  # fmt: skip
     if built:
         how = f"centre {dp.get('centre', 'mean')}, link rule {dp['link_rule']}"
         rows += [
@@ -386,6 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out", metavar="DIR", help="output folder (default results/partition/<run id>)"
     )
+    p.add_argument(
+        "--chains", type=int, default=2, metavar="N",
+        help="DPGMM chains from different seeds, to see whether they agree on K (default 2; "
+        "the extra ones run beside the first, in other processes; the regions are the first's)",
+    )  # fmt: skip
     p.set_defaults(func=_partition)
 
     p = sub.add_parser(

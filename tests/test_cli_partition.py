@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -44,8 +45,12 @@ def test_partition_of_the_small_town(small_town: Path, tmp_path: Path) -> None:
         assert (out / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert "DPGMM: K =" in result.stdout
     table = [line for line in result.stdout.splitlines() if line.startswith("| ")]
-    # The defaults' medoid centres add the baselines given the same construction: 10 rows.
-    assert table[0] == "|  | paper | ours |" and len(table) == 10
+    # The defaults' medoid centres add the baselines given the same construction, and
+    # the default two chains their agreement on K: 11 rows.
+    assert table[0] == "|  | paper | ours |" and len(table) == 11
+    chains = summary["dpgmm"]["chains"]
+    assert len(chains) == 2 and chains[0]["components"] == summary["dpgmm"]["components"]
+    assert any(line.startswith("| components at the last sweep over 2 chains") for line in table)
     k_row = next(line for line in table if line.startswith("| K (regions)"))
     assert f"| {summary['dpgmm']['n_clusters']} (" in k_row
     assert -1 <= summary["dpgmm"]["ari_regions_vs_locations"] <= 1
@@ -101,3 +106,56 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
     assert not new_keys & earlier.hashed_dict()["partition"].keys()
     assert new_keys <= load_config(None, []).hashed_dict()["partition"].keys()
     assert load_config(None, []).run_id() != earlier.run_id()
+
+
+def test_more_chains_are_the_chains_their_seeds_make(small_town: Path) -> None:
+    """`chains` = 3: the first chain is the one `partition.seed` runs and makes the
+    regions; the others, run in worker processes, report what the same fit in this
+    process reports from their seeds."""
+    from cosim.config import load_config
+    from cosim.errors import ConfigError
+    from cosim.partition.pipeline import (
+        _chain_report,
+        _fit_dpgmm,
+        _trip_ends,
+        chain_seeds,
+        run_partition,
+    )
+
+    config = load_config(None, ["partition.dims=3", "partition.points=400", "partition.sweeps=4",
+                                "partition.sweep_links=40", "demand.trips_per_hour=2000",
+                                "partition.seed=5"])  # fmt: skip
+    net = small_town / "network.net.xml.gz"
+    one = run_partition(config, network=net, comparison_k=[])
+    three = run_partition(config, network=net, comparison_k=[], chains=3)
+    chains = three.summary["dpgmm"]["chains"]
+    seeds = [c["seed"] for c in chains]
+    assert seeds == chain_seeds(5, 3) and seeds[0] == 5 and len(set(seeds)) == 3
+    assert chain_seeds(6, 3)[1:] != seeds[1:]  # another partition seed, other chains
+    # The regions and the first chain do not depend on how many chains ran.
+    assert (three.link_region == one.link_region).all()
+    assert chains[0] == one.summary["dpgmm"]["chains"][0]
+    # Each other chain as this process fits it from its seed.
+    part = config.partition
+    links, _ = _trip_ends(config, three.graph)
+    points = _points(config, net, links)
+    for report in chains[1:]:
+        model = _fit_dpgmm(part, points, seed=report["seed"])
+        assert report == _chain_report(model, report["seed"], part.min_region_points)
+    assert all(sum(c["posterior_k"].values()) == pytest.approx(1.0) for c in chains)
+    assert all(c["regions"] <= c["components"] for c in chains)
+    with pytest.raises(ConfigError, match="at least one chain"):
+        run_partition(config, network=net, comparison_k=[], chains=0)
+
+
+def _points(config: Any, net: Path, links: Any) -> Any:
+    """The trip ends' MDS coordinates, as `run_partition` fits them (from its cache)."""
+    from cosim._io import file_digest
+    from cosim.demand.build import load_network
+    from cosim.partition.pipeline import _distances, _embedding
+    from cosim.traffic.background import cache_dir
+
+    graph = load_network(net)
+    key = file_digest(net)
+    cache = cache_dir() / "partition"
+    return _embedding(_distances(graph, net, key, cache), key, cache, config.partition)[links]

@@ -78,12 +78,18 @@ def run_partition(
     network: Path | None = None,
     progress: bool = False,
     comparison_k: Sequence[int] = COMPARISON_K,
+    chains: int = 1,
 ) -> PartitionResult:
     """The whole partition pipeline; it writes only its caches (see `write_partition`).
 
     The baselines are fitted for every k of `comparison_k` below a tenth of the
-    points, and always at the DPGMM's K.
+    points, and always at the DPGMM's K. With `chains` > 1, that many chains from
+    different seeds are run on the same trip ends (the extra ones in other
+    processes, beside the first) and reported under "chains"; the regions are
+    always the first chain's, the one `partition.seed` runs.
     """
+    if chains < 1:
+        raise ConfigError(f"chains = {chains}: need at least one chain")
     from cosim.traffic.background import cache_dir
 
     seconds: dict[str, float] = {}
@@ -128,7 +134,7 @@ def run_partition(
     bar.update()
 
     t = stage("DPGMM")
-    model = _fit_dpgmm(part, embedding[point_links])
+    model, chain_reports = _fit_chains(part, embedding[point_links], chains)
     seconds["dpgmm"] = time.perf_counter() - t
     bar.update()
 
@@ -183,6 +189,7 @@ def run_partition(
             "coarsening": part.coarsening, "likelihood_power": model.likelihood_power,
             "learn_hyper": part.learn_hyper, "link_rule": part.link_rule, "centre": part.centre,
             "posterior_k": posterior_k(model.trace_),
+            "chains": chain_reports,
             "split_merge_accepted": model.split_merge_accepted_,
             "trace": model.trace_,
             # Agreement with the locations the trip ends were drawn from (diffuse ends left out).
@@ -282,14 +289,62 @@ def _embedding(distances: NDArray[Any], net_key: str, cache: Path, part: Any) ->
     )
 
 
-def _fit_dpgmm(part: Any, points: NDArray[np.float64]) -> DPGMM:
-    """The DPGMM of `partition` settings on the trip ends' coordinates."""
+def _fit_dpgmm(part: Any, points: NDArray[np.float64], *, seed: int | None = None) -> DPGMM:
+    """The DPGMM of `partition` settings on the trip ends' coordinates (the chain from
+    `seed`, by default `partition.seed`)."""
     zeta = repeat_ess_power(points) if part.coarsening == "ess" else 1.0
     return DPGMM(
         alpha=part.alpha, cov_shrink=part.cov_shrink, n_sweeps=part.sweeps,
-        split_merge=part.split_merge, random_state=part.seed, sample_alpha=part.learn_hyper,
+        split_merge=part.split_merge, random_state=part.seed if seed is None else seed,
+        sample_alpha=part.learn_hyper,
         sample_scale=part.learn_hyper, likelihood_power=zeta, init=part.init,
     ).fit(points)  # fmt: skip
+
+
+def chain_seeds(seed: int, chains: int) -> list[int]:
+    """The chains' seeds: `seed` first (the chain a single run makes), then seeds drawn
+    from (seed, j), so that no two partition seeds share a chain."""
+    return [seed] + [int(np.random.SeedSequence([seed, j]).generate_state(1)[0])
+                     for j in range(1, chains)]  # fmt: skip
+
+
+def _chain_report(model: DPGMM, seed: int, min_region_points: int) -> dict[str, Any]:
+    """What one chain says of K: its components and regions at the last sweep, its log
+    joint density there, and its posterior over the components."""
+    return {
+        "seed": seed, "components": model.n_clusters_,
+        "regions": int(np.count_nonzero(model.counts_ >= min_region_points)),
+        "log_joint": float(model.trace_[-1]["log_joint"]),
+        "posterior_k": posterior_k(model.trace_),
+    }  # fmt: skip
+
+
+def _other_chain(part: Any, points: NDArray[np.float64], seed: int) -> dict[str, Any]:
+    """`_chain_report` of the chain from `seed` (in a worker process)."""
+    return _chain_report(_fit_dpgmm(part, points, seed=seed), seed, part.min_region_points)
+
+
+def _fit_chains(part: Any, points: NDArray[np.float64], chains: int
+                ) -> tuple[DPGMM, list[dict[str, Any]]]:  # fmt: skip
+    """The first chain's model, and every chain's report: the other chains run in
+    worker processes while this one runs the first (each chain is one core's work)."""
+    seeds = chain_seeds(part.seed, chains)
+    if chains == 1:
+        model = _fit_dpgmm(part, points)
+        return model, [_chain_report(model, part.seed, part.min_region_points)]
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    workers = min(chains - 1, max(1, (os.cpu_count() or 1) - 1))
+    # spawn, not fork: the parent may hold numba's and BLAS's threads.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        others = [pool.submit(_other_chain, part, points, s) for s in seeds[1:]]
+        model = _fit_dpgmm(part, points)
+        reports = [_chain_report(model, part.seed, part.min_region_points)]
+        reports += [f.result() for f in others]
+    return model, reports
 
 
 def posterior_k(trace: Sequence[dict[str, float]]) -> dict[str, float]:
