@@ -148,7 +148,7 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
         import statistics
 
         comps = [c["components"] for c in chains]
-        large = ", ".join(str(c["regions"]) for c in chains)
+        large = ", ".join(str(c["large_components"]) for c in chains)
         rows.append((f"components at the last sweep over {len(chains)} chains "
                      f"(of at least {dp['min_region_points']} trip ends)", "-",
                      f"{', '.join(map(str, comps))} ({large}); mean {statistics.mean(comps):.1f}, "

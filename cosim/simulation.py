@@ -436,8 +436,9 @@ class EpochLoop:
             return 0
         origins = [self.link_index[r.origin] for r in new]
         destinations = [self.link_index[r.destination] for r in new]
-        # One search per request, stopped at its destination: a full search from each
-        # origin took 2.7 of a default run's 58 s (py-spy), for one entry each.
+        # One reverse search per request, from its destination, stopped at its origin: a
+        # full search from each origin took 2.7 of a default run's 58 s (py-spy), for one
+        # entry each.
         truth = self.truth.paired(origins, destinations)
         plan = (truth if self.plan_oracle is self.truth
                 else self.plan_oracle.paired(origins, destinations))  # fmt: skip

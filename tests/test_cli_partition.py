@@ -143,7 +143,7 @@ def test_more_chains_are_the_chains_their_seeds_make(small_town: Path) -> None:
         model = _fit_dpgmm(part, points, seed=report["seed"])
         assert report == _chain_report(model, report["seed"], part.min_region_points)
     assert all(sum(c["posterior_k"].values()) == pytest.approx(1.0) for c in chains)
-    assert all(c["regions"] <= c["components"] for c in chains)
+    assert all(c["large_components"] <= c["components"] for c in chains)
     with pytest.raises(ConfigError, match="at least one chain"):
         run_partition(config, network=net, comparison_k=[], chains=0)
 

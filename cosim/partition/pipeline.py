@@ -309,11 +309,12 @@ def chain_seeds(seed: int, chains: int) -> list[int]:
 
 
 def _chain_report(model: DPGMM, seed: int, min_region_points: int) -> dict[str, Any]:
-    """What one chain says of K: its components and regions at the last sweep, its log
+    """What one chain says of K: its components at the last sweep, and those of them
+    large enough to be regions (`_regions` may still drop one without links), its log
     joint density there, and its posterior over the components."""
     return {
         "seed": seed, "components": model.n_clusters_,
-        "regions": int(np.count_nonzero(model.counts_ >= min_region_points)),
+        "large_components": int(np.count_nonzero(model.counts_ >= min_region_points)),
         "log_joint": float(model.trace_[-1]["log_joint"]),
         "posterior_k": posterior_k(model.trace_),
     }  # fmt: skip
