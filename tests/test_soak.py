@@ -202,6 +202,15 @@ def test_capacity_counts_dropoffs_first_and_open_rides_to_the_end() -> None:
     verdict = soak.Verdict()
     soak.check_capacity(verdict, rides, 1)
     assert verdict.problems == {}
+    # SUMO may record the boarding a step before the arrival it replaces: still one seat.
+    soak.check_capacity(verdict, [soak.Ride("r1", "taxi0", 10.0, 51.0),
+                                  soak.Ride("r2", "taxi0", 50.0, 90.0)], 1)  # fmt: skip
+    assert verdict.problems == {}
+    # Two steps apart, both were on board.
+    soak.check_capacity(verdict, [soak.Ride("r1", "taxi0", 10.0, 52.0),
+                                  soak.Ride("r2", "taxi0", 50.0, 90.0)], 1)  # fmt: skip
+    assert verdict.problems["capacity"] == ["taxi0 carries 2 > 1 at t=50"]
+    verdict = soak.Verdict()
     # A rider still on board at the end (arrival -1 in personinfo) keeps the seat.
     rides = [soak.Ride("r1", "taxi0", 10.0, float("inf")), soak.Ride("r2", "taxi0", 500.0, 600.0)]
     soak.check_capacity(verdict, rides, 1)

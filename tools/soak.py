@@ -307,12 +307,21 @@ def check_accounting(
         v.fail("accounting", f"{len(lost)} lost requests (missing or no status): {lost[:5]}")
 
 
+# At a stop where one rider alights and another boards, personinfo may put the boarding
+# a step before the alighting rider's arrival (a city run: taxi1189's rider boarded at
+# 63062 s on the link where the one it replaced arrived at 63063 s, at capacity 4), while
+# SUMO lets nobody board a full vehicle (MSBaseVehicle::allowsBoarding). So an
+# alighting counts from one step before its recorded arrival.
+ALIGHT_SLACK_S = 1.0
+
+
 def check_capacity(v: Verdict, rides: list[Ride], capacity: int) -> None:
-    """3. riders per taxi never exceed its capacity (alightings first at equal times)."""
+    """3. riders per taxi never exceed its capacity (alightings first at equal times,
+    and from `ALIGHT_SLACK_S` before their recorded arrival)."""
     by_vehicle: dict[str, list[tuple[float, int]]] = {}
     for r in rides:
         changes = by_vehicle.setdefault(r.vehicle, [])
-        changes += [(r.depart_s, +1), (r.arrival_s, -1)]
+        changes += [(r.depart_s, +1), (r.arrival_s - ALIGHT_SLACK_S, -1)]
     for vehicle, changes in sorted(by_vehicle.items()):
         aboard = 0
         for t_s, change in sorted(changes):  # -1 sorts before +1 at the same time
