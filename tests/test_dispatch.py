@@ -319,6 +319,33 @@ def test_a_pickup_behind_the_vehicle_costs_the_loop_round() -> None:
     assert legs.legs(0, np.array([0, 2]))[0, 1] == 0.0  # without the stop kinds: as before
 
 
+def test_a_late_vehicle_on_its_pickups_link_goes_round_the_loop() -> None:
+    """A vehicle past the start of the link where its committed customer waits, whose
+    pickup deadline has passed: the late plan's searches stop once the stops' links
+    are settled, and must still know the loop round (on the city network a run
+    stopped here: the leg read as unreachable). Links 0 -> 1 -> 2 -> 0 (10, 20, 30 s)."""
+    from cosim.dispatch.legs import LegTimes
+    from cosim.dispatch.model import Request, Vehicle
+    from cosim.dispatch.trips import late_trips
+    from cosim.graph import LinkGraph
+    from cosim.paths import TravelTimeOracle
+
+    graph = LinkGraph.from_arcs(np.array([[0, 1], [1, 2], [2, 0]]),
+                                length_m=np.array([10.0, 20.0, 30.0]),
+                                speed_limit_mps=np.ones(3))  # fmt: skip
+    oracle = TravelTimeOracle(graph)
+    legs = LegTimes(oracle, 1000.0)
+    late = Request("r", 100.0, 0, 2, 50.0, latest_pickup_s=220.0, max_ride_s=120.0)
+    taxi = Vehicle("taxi0", 0, 4.0, 4, committed=(late,))
+    (trip,) = late_trips({0: taxi}, legs, 1000.0)
+    # 4 s to the end of link 0 and round 1, 2, 0 (60 s): picked up at 1064 s, a wait of
+    # 964 s; then 1 and 2 (50 s), the direct time, so no delay.
+    assert trip.cost_s == 964.0 and trip.end_link == 2
+    partial = LegTimes(oracle, 0.0)
+    partial.require([0], [1e9], needed=[np.array([0])])
+    assert partial.loop_s(0) == 60.0
+
+
 def test_a_slow_driver_is_planned_slower() -> None:
     """Vehicle.slowness stretches every leg: the same pickup is made later, and one that
     only a driver at the limit reaches in time is not planned for a slow one."""

@@ -39,8 +39,9 @@ class LegTimes:
         """Make the times into each link available up to its deadline (the latest given).
 
         With `needed` (per link, the source links that will be asked about), a search
-        may stop once those are settled; such a row serves only them and is searched
-        again by any later call that wants the link in full.
+        may stop once those are settled, and the links right after the target (which
+        `loop_s` reads); such a row serves only them and is searched again by any
+        later call that wants the link in full.
         """
         links_arr = np.asarray(links, dtype=np.int64).ravel()
         limits = np.asarray(deadlines_s, dtype=np.float64).ravel() - self.t_now_s
@@ -67,7 +68,9 @@ class LegTimes:
         todo = partial + full
         blocks = []
         if partial:
-            need = [np.unique(np.concatenate(sources[t])) for t in partial]
+            # A pickup on a link the vehicle is on (or drops off at) goes round the loop.
+            need = [np.unique(np.concatenate([*sources[t], self.oracle.arcs_from(t)[0]]))
+                    for t in partial]  # fmt: skip
             blocks.append(
                 self.oracle.to_links_within(
                     partial, [best[t] for t in partial], need, t_now_s=self.t_now_s
