@@ -47,12 +47,17 @@ class LinkTimeProfile:
 
 def realized_profile(
     traversals: Traversals, free_s: NDArray[np.float64], *, t0_s: float, t1_s: float,
-    bin_s: float = BIN_S,
+    bin_s: float = BIN_S, fleet_driven: bool = False,
 ) -> LinkTimeProfile:  # fmt: skip
-    """The profile of the background traversals entering in [t0_s, t1_s)."""
+    """The profile of the background traversals entering in [t0_s, t1_s); with
+    `fleet_driven`, the taxis' that held no stop too (what the planner's profiles
+    learn from: a queue of taxis alone is a queue). The ruler keeps to the
+    background's, so that the fleet's own queues do not lengthen the direct times
+    its delays are measured against."""
     n_links = free_s.size
     n_bins = max(1, int(np.ceil((t1_s - t0_s) / bin_s)))
-    keep = ((traversals.vehicle == BACKGROUND) & np.isfinite(traversals.t_out_s)
+    who = traversals.driven if fleet_driven else traversals.vehicle == BACKGROUND
+    keep = (who & np.isfinite(traversals.t_out_s)
             & (traversals.t_in_s >= t0_s) & (traversals.t_in_s < t1_s))  # fmt: skip
     tr = traversals.where(keep)
     cell = tr.link * n_bins + ((tr.t_in_s - t0_s) // bin_s).astype(np.int64)

@@ -224,7 +224,10 @@ class EpochLoop:
         sampler = SpeedSampler(graph.speed_limit_mps, smoothing=cfg.traffic.speed_smoothing)
         taxi_ids = [f"taxi{i}" for i in range(cfg.fleet.size)]
         self.taxi_ids = taxi_ids
-        self.recorder = TraversalRecorder(self.link_index, {t: i for i, t in enumerate(taxi_ids)})
+        # SUMO's own dispatchers route the taxis without telling us: none of their
+        # traversals is known to be free of stops.
+        self.recorder = TraversalRecorder(self.link_index, {t: i for i, t in enumerate(taxi_ids)},
+                                          fleet_stops_known=not spec.builtin)  # fmt: skip
         kernel.recorder = self.recorder
         self._recent = Traversals.empty()  # exits within the link-time window
         self.window_s = max(LINK_TIME_WINDOW_S, 2 * disp.epoch_s)

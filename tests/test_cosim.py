@@ -173,6 +173,38 @@ def test_sumo_dispatcher_runs_the_same_scenario(small_town: Path, tmp_path: Path
     for r in read_requests(out):
         if r["status"] == "served":
             assert abs(float(r["t_dropoff"]) - rides[r["request_id"]][1]) <= 1.0
+    # SUMO's dispatcher routes the taxis out of our sight: none of their traversals is
+    # taken for a link's time.
+    taxi_rows = [r for r in traversal_rows(out) if r["vehicle"]]
+    assert taxi_rows and {r["stopped"] for r in taxi_rows} == {"1"}
+
+
+def traversal_rows(run: Path) -> list[dict[str, str]]:
+    with gzip.open(run / "traversals.csv.gz", "rt", newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def test_the_taxis_traversals_that_held_a_stop_are_marked(reactive_run: Path) -> None:
+    """Every pickup and dropoff SUMO recorded (personinfo) falls in a traversal of its
+    taxi marked stopped; taxis that drove a link through are not marked."""
+    rows = traversal_rows(reactive_run)
+    assert {r["stopped"] for r in rows if not r["vehicle"]} == {""}
+    by_taxi: dict[str, list[tuple[float, float, str]]] = {}
+    for r in rows:
+        if r["vehicle"]:
+            t_out = float(r["t_out"]) if r["t_out"] else np.inf
+            by_taxi.setdefault(r["vehicle"], []).append((float(r["t_in"]), t_out, r["stopped"]))
+    checked = 0
+    for depart, arrival, taxi in sumo_rides(reactive_run).values():
+        for t in (depart, arrival):
+            # SUMO's times and our readings may sit a step apart at a link's ends.
+            around = [s for t_in, t_out, s in by_taxi.get(taxi, ()) if t_in - 1 <= t <= t_out + 1]
+            if around:
+                checked += 1
+                assert "1" in around, (taxi, t, around)
+    assert checked >= 10
+    flags = [s for trips in by_taxi.values() for _, _, s in trips]
+    assert flags.count("0") > flags.count("1") > 0
 
 
 def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: Path) -> None:

@@ -44,35 +44,82 @@ def test_recorder_counts_only_links_entered_and_left() -> None:
     assert links.tolist() == [0] and t_in.tolist() == [12.0]
 
 
+def test_a_traversal_that_held_a_stop_is_marked_and_the_next_is_not() -> None:
+    rec = TraversalRecorder({"a": 0, "b": 1, "c": 2, "d": 3}, {"taxi0": 0, "taxi1": 1})
+    rec.observe(1, ["taxi0", "v"], ["a", "a"])
+    rec.observe(3, ["taxi0", "v"], ["b", "b"])
+    rec.mark_stopped("taxi0")  # a pickup on b
+    rec.mark_stopped("v")  # a vehicle outside the fleet is never marked
+    rec.mark_stopped("nobody")
+    rec.observe(9, ["taxi0", "v"], ["c", "c"])
+    rec.observe(12, ["taxi0", "v"], ["d", "d"])
+    out = rec.take()
+    got = sorted(zip(out.link.tolist(), out.vehicle.tolist(), out.stopped.tolist(), strict=True))
+    assert got == [(1, BACKGROUND, False), (1, 0, True), (2, BACKGROUND, False), (2, 0, False)]
+    assert out.driven.tolist() == (~out.stopped).tolist()
+    rec.mark_stopped("taxi0")  # parked on d at the end: the open traversal says so
+    assert rec.open_fleet().stopped.tolist() == [True]
+    # A taxi that leaves SUMO takes its mark with it.
+    rec.observe(13, ["taxi1"], ["a"])
+    rec.observe(14, ["taxi1"], ["b"])
+    rec.mark_stopped("taxi1")
+    rec.forget(["taxi1"])
+    rec.observe(15, ["taxi1"], ["b"])
+    rec.observe(16, ["taxi1"], ["c"])
+    rec.observe(17, ["taxi1"], ["d"])
+    assert rec.take().stopped.tolist() == [False]
+
+
+def test_without_known_stops_every_taxi_traversal_is_stopped() -> None:
+    rec = TraversalRecorder({"a": 0, "b": 1, "c": 2}, {"taxi0": 0}, fleet_stops_known=False)
+    for t, road in enumerate(["a", "b", "c"]):
+        rec.observe(t, ["taxi0", "v"], [road, road])
+    out = rec.take()
+    assert sorted(zip(out.vehicle.tolist(), out.stopped.tolist(), strict=True)) == [
+        (BACKGROUND, False), (0, True)]
+
+
 def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
     path = tmp_path / "t.csv.gz"
-    a = Traversals(np.array([0, 1]), np.array([1.0, 2.0]), np.array([5.0, 9.0]),
-                   np.array([BACKGROUND, 0]))  # fmt: skip
+    a = Traversals(np.array([0, 1, 2]), np.array([1.0, 2.0, 2.0]), np.array([5.0, 9.0, 3.0]),
+                   np.array([BACKGROUND, 0, 0]), np.array([1, 2, -1]),
+                   np.array([False, True, False]))  # fmt: skip
     b = Traversals(np.array([2]), np.array([3.0]), np.array([4.0]), np.array([BACKGROUND]))
     append_traversals(path, a, ["x", "y", "z"], ["taxi0"])
     append_traversals(path, b, ["x", "y", "z"], ["taxi0"])
     back = read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})
-    assert back.link.tolist() == [0, 1, 2] and back.vehicle.tolist() == [BACKGROUND, 0, BACKGROUND]
-    assert back.duration_s.tolist() == [4.0, 7.0, 1.0]
+    assert back.link.tolist() == [0, 1, 2, 2]
+    assert back.vehicle.tolist() == [BACKGROUND, 0, 0, BACKGROUND]
+    assert back.duration_s.tolist() == [4.0, 7.0, 1.0, 1.0]
+    assert back.next_link.tolist() == [1, 2, -1, -1]
+    assert back.stopped.tolist() == [False, True, False, False]
+    # A file from before the `stopped` column: every taxi row counts as stopped.
+    old = tmp_path / "old.csv.gz"
+    old.write_bytes(gzip.compress(b"link,t_in,t_out,vehicle,next\nx,1,5,,y\ny,2,9,taxi0,z\n"))
+    before = read_traversals(old, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})
+    assert before.stopped.tolist() == [False, True] and before.next_link.tolist() == [1, 2]
     # Read without naming the fleet, a taxi's row is still the fleet's (the ruler and the
     # profiles leave those out: their time holds the taxis' stops).
     unnamed = read_traversals(path, {"x": 0, "y": 1, "z": 2})
     assert unnamed.vehicle.tolist()[1] != BACKGROUND and unnamed.vehicle.tolist()[0] == BACKGROUND
     whole = path.read_bytes()
     path.write_bytes(whole + gzip.compress(b"z,7,8,\n")[:10])  # a member cut short
-    assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 3
+    assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 4
 
 
 def test_estimator_signals_by_hand() -> None:
-    reading = np.array([10.0, 10.0, 10.0])
-    exits = Traversals(np.array([0, 0, 1]), np.array([0.0, 50.0, 10.0]),
-                       np.array([40.0, 95.0, 90.0]), np.array([BACKGROUND, BACKGROUND, 3]))
+    reading = np.array([10.0, 10.0, 10.0, 10.0])
+    exits = Traversals(np.array([0, 0, 1, 3]), np.array([0.0, 50.0, 10.0, 60.0]),
+                       np.array([40.0, 95.0, 90.0, 90.0]), np.array([BACKGROUND, BACKGROUND, 3, 2]),
+                       np.array([-1, -1, -1, -1]),
+                       np.array([False, False, True, False]))  # fmt: skip
     on_link = (np.array([2, 0]), np.array([20.0, 10.0]))
     out = queue_aware_link_times(100.0, reading, exits, on_link, window_s=60.0)
     # link 0: the exit at 40 is outside the window, the one at 95 took 45 s (a vehicle on it
-    # for 90 s does not count where vehicles leave); link 1: a taxi's exit (its stops count
-    # in it) is not used; link 2: nobody left it, and a vehicle has been on it for 80 s.
-    assert out.tolist() == [45.0, 10.0, 80.0]
+    # for 90 s does not count where vehicles leave); link 1: the exit of a taxi that stopped
+    # on it is not used; link 2: nobody left it, and a vehicle has been on it for 80 s;
+    # link 3: a taxi drove it through in 30 s.
+    assert out.tolist() == [45.0, 10.0, 80.0, 30.0]
 
 
 @pytest.fixture(scope="module")
@@ -181,13 +228,19 @@ def test_turn_delays_by_hand() -> None:
     20 s): 30 s more. Nobody turned to 2, but one vehicle has waited 70 s for it."""
     tails, heads = np.array([0, 0, 1, 2]), np.array([1, 2, 0, 0])
     link_s = np.array([20.0, 10.0, 10.0])
-    exits = Traversals(np.array([0, 0, 0]), np.array([40.0, 50.0, 0.0]),
-                       np.array([90.0, 100.0, 10.0]), np.array([BACKGROUND, BACKGROUND, 1]),
-                       np.array([1, 1, 2]))  # fmt: skip
+    exits = Traversals(np.array([0, 0, 0, 0]), np.array([40.0, 50.0, 0.0, 45.0]),
+                       np.array([90.0, 100.0, 10.0, 95.0]),
+                       np.array([BACKGROUND, BACKGROUND, 1, 1]), np.array([1, 1, 2, 2]),
+                       np.array([False, False, False, True]))  # fmt: skip
     waiting = (np.array([0, 0]), np.array([2, 1]), np.array([30.0, 95.0]))
     out = movement_delays_s(100.0, link_s, tails, heads, exits, waiting, window_s=60.0)
-    # arc 0->2: a taxi's exit does not count; the waiting vehicle sets it: 70 - 20
+    # arc 0->2: one taxi's exit is outside the window, the other's held its stop; the
+    # waiting vehicle sets it: 70 - 20
     assert out.tolist() == [30.0, 50.0, 0.0, 0.0]
+    driven = Traversals(np.array([0]), np.array([60.0]), np.array([100.0]), np.array([1]),
+                        np.array([2]), np.array([False]))  # fmt: skip
+    got = movement_delays_s(100.0, link_s, tails, heads, driven, waiting, window_s=60.0)
+    assert got.tolist()[1] == 20.0  # a taxi that drove the turn through: 40 - 20
     fast = Traversals(np.array([1]), np.array([95.0]), np.array([100.0]),
                       np.array([BACKGROUND]), np.array([0]))  # fmt: skip
     none = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))

@@ -292,7 +292,8 @@ def sumo_rides(path: Path) -> list[tuple[str, str, float, float]]:
 def vehroute_traversals(path: Path, graph: Any, fleet: Sequence[str]) -> Any:
     """The taxis' link traversals (`cosim.traffic.traversals`) from SUMO's vehicle-route
     output with exit times: each link after the first, from the time the taxi left the
-    one before to the time it left it (nan for the one it was on at the end)."""
+    one before to the time it left it (nan for the one it was on at the end). Where the
+    taxis stopped is not known, so every traversal counts as stopped."""
     import numpy as np
 
     from cosim.traffic.traversals import Traversals
@@ -317,7 +318,8 @@ def vehroute_traversals(path: Path, graph: Any, fleet: Sequence[str]) -> Any:
         elem.clear()
     link, t_in, t_out, vehicle, nxt = (np.array(c) for c in cols)
     return Traversals(link.astype(np.int64), t_in.astype(np.float64), t_out.astype(np.float64),
-                      vehicle.astype(np.int64), nxt.astype(np.int64))  # fmt: skip
+                      vehicle.astype(np.int64), nxt.astype(np.int64),
+                      np.ones(link.size, bool))  # fmt: skip
 
 
 class Odometer:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -221,6 +221,8 @@ class SumoKernel:
         # class attribute so that a test can set it for a whole run.
         self._polled: set[str] = set()  # vehicles whose road is read each step
         self._route_end: dict[str, str] = {}  # taxi -> its route's last link, if only once
+        # taxi -> its route's last link: where it parks, so the traversal there holds a stop
+        self._route_last: dict[str, str] = {}
         self._due: list[tuple[float, str]] = []  # heap of (time, vehicle): polled from then
         self._speed_factor: dict[str, float] = {}
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
@@ -285,11 +287,19 @@ class SumoKernel:
         if recorder is None:
             return
         v = libsumo.vehicle
+        sim = libsumo.simulation
+        departed = sim.getDepartedIDList()
+        route_last = self._route_last
+        for x in departed:
+            if x in self.fleet:
+                route_last[x] = self._last_links(x)[0]
+        for x in arrived:
+            route_last.pop(x, None)
         if self.read_every_vehicle:
             ids = v.getIDList()
-            recorder.observe(now, ids, [v.getRoadID(x) for x in ids], arrived)
+            self._mark_parked(recorder.observe(now, ids, [v.getRoadID(x) for x in ids],
+                                               arrived))  # fmt: skip
             return
-        sim = libsumo.simulation
         polled, due, factor = self._polled, self._due, self._speed_factor
         if self._fastest_s is None:  # the first step recorded: every vehicle is read
             self._fastest_s = self._fastest_link_s(recorder.link_index)
@@ -297,11 +307,11 @@ class SumoKernel:
                 polled.add(x)
                 factor[x] = v.getSpeedFactor(x)
         route_end = self._route_end
-        for x in sim.getDepartedIDList():
+        for x in departed:
             polled.add(x)
             factor[x] = v.getSpeedFactor(x)
             if x in self.fleet:
-                route_end[x] = self._last_link(x)
+                route_end[x] = self._last_links(x)[1]
         polled.update(sim.getEndingTeleportIDList())  # a teleport jumps links
         while due and due[0][0] <= now:
             polled.add(heapq.heappop(due)[1])
@@ -320,6 +330,7 @@ class SumoKernel:
             ids.append(x)
         polled.difference_update(gone)
         moved = recorder.observe(now, ids, roads, arrived)
+        self._mark_parked(moved)
         # A vehicle seen on a new link entered it after the last step at the earliest.
         step_s = self._step_s
         current = recorder.current
@@ -498,22 +509,36 @@ class SumoKernel:
                 self.taxi_of[self._person_of[reservation]] = taxi_id
         return None
 
+    def _mark_parked(self, moved: Sequence[tuple[str, str]]) -> None:
+        """A taxi that has just entered its route's last link will park there (the
+        taxi device's idle stop): that traversal holds a stop."""
+        last, recorder = self._route_last, self.recorder
+        assert recorder is not None
+        for x, road in moved:
+            if last.get(x) == road:
+                recorder.mark_stopped(x)
+
     def _rerouted(self, taxi_id: str) -> None:
         """The taxi's route may have changed: read its road every step again."""
+        last, once = self._last_links(taxi_id)
+        self._route_last[taxi_id] = last
         if self._fastest_s is None:  # recording has not begun: every vehicle is read
             return
         self._polled.add(taxi_id)
-        self._route_end[taxi_id] = self._last_link(taxi_id)
+        self._route_end[taxi_id] = once
 
     @staticmethod
-    def _last_link(vehicle_id: str) -> str:
-        """The last link of the vehicle's route if the route has it only once, else ""
-        (a route that loops back to it may still leave it)."""
+    def _last_links(vehicle_id: str) -> tuple[str, str]:
+        """The last link of the vehicle's route ("" if it has none), and that link again
+        if the route has it only once, else "" (a route that loops back to it may still
+        leave it)."""
         try:
             route = libsumo.vehicle.getRoute(vehicle_id)
         except libsumo.TraCIException:
-            return ""
-        return route[-1] if route and route.count(route[-1]) == 1 else ""
+            return "", ""
+        if not route:
+            return "", ""
+        return route[-1], (route[-1] if route.count(route[-1]) == 1 else "")
 
     def next_edges(self, vehicle_ids: Sequence[str]) -> list[str]:
         """Each vehicle's next edge on its route ("" at its last edge, or if it is gone)."""
@@ -611,6 +636,7 @@ class SumoKernel:
             # dispatchers, which we do not see).
             arrived_persons = sim.getArrivedPersonIDList()
             delivered = set(arrived_persons)
+            stopping: set[str] = set()  # taxis that pick up or drop off this step
             for person in [p for p in watch if p in self._present]:
                 if person in delivered:
                     taxi = self.taxi_of.get(person, "")
@@ -620,9 +646,15 @@ class SumoKernel:
                     watch.discard(person)
                     riding[person] = taxi
                     events.append(StepEvent(now, "pickup", person, taxi, self._odo(taxi)))
+                    stopping.add(taxi)
             self._present.update(sim.getDepartedPersonIDList())
             arrived = sim.getArrivedIDList()
+            # The stop is on the link the taxi was on at the last step or is on now (it
+            # may have entered or left the stop's link this step): both are marked.
+            stopping.update(riding[p] for p in arrived_persons if p in riding)
+            self._stopped(stopping)
             self._record(now, arrived)
+            self._stopped(stopping)
             for person in arrived_persons:
                 self._present.discard(person)
                 if person in riding:
@@ -631,6 +663,7 @@ class SumoKernel:
             for taxi in sim.getStartingTeleportIDList():
                 if taxi in self.fleet:
                     events.append(StepEvent(now, "teleport", "", taxi, self._odo(taxi)))
+                    self._stopped([taxi])  # its time on the link is not the link's
             for taxi in arrived:
                 if taxi in self.fleet:
                     self.fleet.discard(taxi)
@@ -639,6 +672,14 @@ class SumoKernel:
                         del riding[person]
                         self._present.discard(person)
         return events
+
+    def _stopped(self, taxi_ids: Iterable[str]) -> None:
+        """These taxis stop on the link the recorder has them on (none can have left it
+        unseen: its road is read from the earliest step it could)."""
+        if self.recorder is not None:
+            for taxi in taxi_ids:
+                if taxi:
+                    self.recorder.mark_stopped(taxi)
 
     def _odo(self, taxi_id: str) -> float:
         try:

@@ -7,6 +7,10 @@ first seen on a link it entered from another link to the step it is first
 seen on the next one; the link a vehicle departs on and the one it arrives on
 are not traversals (it neither entered nor left them at an end).
 
+A taxi's traversal is marked `stopped` if it held one of the taxi's stops (a
+pickup, a dropoff, parking at its route's end): its time then is not the
+link's. The kernel says so (`TraversalRecorder.mark_stopped`).
+
 `queue_aware_link_times` is the estimator the live modes plan on
 (docs/method.md, "Link times"): SUMO's mean speed sees only part of a queue,
 the time vehicles spend on a link sees all of it.
@@ -35,10 +39,19 @@ class Traversals:
     t_out_s: NDArray[np.float64]
     vehicle: NDArray[np.int64]  # index into the fleet, BACKGROUND otherwise
     next_link: NDArray[np.int64] = None  # type: ignore[assignment]  # the link it left to; -1
+    # a taxi's traversal that held one of its stops; never a background one
+    stopped: NDArray[np.bool_] = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         if self.next_link is None:
             object.__setattr__(self, "next_link", np.full(self.link.size, -1, np.int64))
+        if self.stopped is None:
+            object.__setattr__(self, "stopped", np.zeros(self.link.size, bool))
+
+    @property
+    def driven(self) -> NDArray[np.bool_]:
+        """The traversals whose time is the link's: background, and taxis' without a stop."""
+        return ~self.stopped
 
     @property
     def duration_s(self) -> NDArray[np.float64]:
@@ -49,7 +62,7 @@ class Traversals:
 
     def where(self, mask: NDArray[np.bool_]) -> Traversals:
         return Traversals(self.link[mask], self.t_in_s[mask], self.t_out_s[mask],
-                          self.vehicle[mask], self.next_link[mask])  # fmt: skip
+                          self.vehicle[mask], self.next_link[mask], self.stopped[mask])  # fmt: skip
 
     @classmethod
     def empty(cls) -> Traversals:
@@ -61,7 +74,8 @@ class Traversals:
         if not parts:
             return cls.empty()
         return cls(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in ("link", "t_in_s", "t_out_s", "vehicle", "next_link")))  # fmt: skip
+                     for f in ("link", "t_in_s", "t_out_s", "vehicle", "next_link",
+                               "stopped")))  # fmt: skip
 
 
 class TraversalRecorder:
@@ -72,16 +86,32 @@ class TraversalRecorder:
     vehicle stays on its last link until it shows on the next one.
     """
 
-    def __init__(self, link_index: Mapping[str, int], fleet: Mapping[str, int]) -> None:
+    def __init__(self, link_index: Mapping[str, int], fleet: Mapping[str, int], *,
+                 fleet_stops_known: bool = True) -> None:  # fmt: skip
+        """`fleet_stops_known` False (SUMO's own dispatchers route the taxis out of our
+        sight): every taxi traversal counts as `stopped`."""
         self.link_index = dict(link_index)
         self.fleet = dict(fleet)
+        self.fleet_stops_known = fleet_stops_known
         # vehicle -> (link, entered at, whether it entered from another link)
         self.current: dict[str, tuple[int, float, bool]] = {}
+        self._holds_stop: set[str] = set()  # taxis whose current traversal held a stop
         self._link: list[int] = []
         self._t_in: list[float] = []
         self._t_out: list[float] = []
         self._vehicle: list[int] = []
         self._next: list[int] = []
+        self._stopped: list[bool] = []
+
+    def mark_stopped(self, vehicle: str) -> None:
+        """The vehicle stops (or parks) on the link it is on now."""
+        if vehicle in self.current:
+            self._holds_stop.add(vehicle)
+
+    def _stopped_now(self, vehicle: str) -> bool:
+        if vehicle not in self.fleet:
+            return False
+        return not self.fleet_stops_known or vehicle in self._holds_stop
 
     def observe(self, t_s: float, vehicles: Sequence[str], roads: Sequence[str],
                 arrived: Iterable[str] = ()) -> list[tuple[str, str]]:  # fmt: skip
@@ -104,18 +134,23 @@ class TraversalRecorder:
                     self._t_out.append(t_s)
                     self._vehicle.append(self.fleet.get(vehicle, BACKGROUND))
                     self._next.append(link)
+                    self._stopped.append(self._stopped_now(vehicle))
+                self._holds_stop.discard(vehicle)
                 current[vehicle] = (link, t_s, True)
                 moved.append((vehicle, road))
         for vehicle in arrived:
             current.pop(vehicle, None)
+            self._holds_stop.discard(vehicle)
         return moved
 
     def take(self) -> Traversals:
         """The traversals finished since the last call."""
         out = Traversals(np.asarray(self._link, np.int64), np.asarray(self._t_in, np.float64),
                          np.asarray(self._t_out, np.float64), np.asarray(self._vehicle, np.int64),
-                         np.asarray(self._next, np.int64))  # fmt: skip
+                         np.asarray(self._next, np.int64),
+                         np.asarray(self._stopped, bool))  # fmt: skip
         self._link, self._t_in, self._t_out, self._vehicle, self._next = [], [], [], [], []
+        self._stopped = []
         return out
 
     def stuck(self, t_s: float, limit_s: float) -> list[str]:
@@ -133,16 +168,18 @@ class TraversalRecorder:
         """These vehicles left the simulation without arriving."""
         for v in vehicles:
             self.current.pop(v, None)
+            self._holds_stop.discard(v)
 
     def open_fleet(self) -> Traversals:
         """The fleet's links in progress, as traversals not yet left (t_out nan)."""
-        rows = [(link, t_in, self.fleet[v]) for v, (link, t_in, _) in self.current.items()
-                if v in self.fleet]  # fmt: skip
+        rows = [(link, t_in, self.fleet[v], self._stopped_now(v))
+                for v, (link, t_in, _) in self.current.items() if v in self.fleet]  # fmt: skip
         if not rows:
             return Traversals.empty()
-        links, t_in, vehicle = zip(*rows, strict=True)
+        links, t_in, vehicle, stopped = zip(*rows, strict=True)
         return Traversals(np.asarray(links, np.int64), np.asarray(t_in, np.float64),
-                          np.full(len(rows), np.nan), np.asarray(vehicle, np.int64))  # fmt: skip
+                          np.full(len(rows), np.nan), np.asarray(vehicle, np.int64),
+                          np.full(len(rows), -1, np.int64), np.asarray(stopped, bool))  # fmt: skip
 
     def on_links(self, *, background_only: bool = True) -> tuple[NDArray[np.int64],
                                                                    NDArray[np.float64]]:
@@ -161,17 +198,19 @@ def queue_aware_link_times(
 ) -> NDArray[np.float64]:  # fmt: skip
     """Per link, the time a vehicle entering now is expected to spend on it.
 
-    Where background vehicles left the link in the last `window_s`: the larger of
-    their mean time on it and the time at SUMO's mean-speed reading
-    (`reading_s`). Where none left it: the larger of the reading and the longest
-    time a background vehicle still on it has spent so far (a queue that is not
-    discharging, behind a red light say, shows only there). The longest time is
-    not used where vehicles do leave: it is an extreme of many, and planned
-    routes add up the bias of every link (docs/method.md, "Link times").
+    Where vehicles drove through the link in the last `window_s` (background
+    ones, and taxis that did not stop on it): the larger of their mean time on
+    it and the time at SUMO's mean-speed reading (`reading_s`). Where none did:
+    the larger of the reading and the longest time a background vehicle still
+    on it has spent so far (a queue that is not discharging, behind a red light
+    say, shows only there; a taxi still on a link may be waiting at a stop).
+    The longest time is not used where vehicles do leave: it is an extreme of
+    many, and planned routes add up the bias of every link (docs/method.md,
+    "Link times").
     """
     out = np.asarray(reading_s, np.float64).copy()
     n = out.size
-    recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND))
+    recent = exits.where((exits.t_out_s > t_s - window_s) & exits.driven)
     count = np.bincount(recent.link, minlength=n)
     has = count > 0
     if has.any():
@@ -195,8 +234,9 @@ def movement_delays_s(
     leaving link i towards j spends on it: the turn's own queue.
 
     Meso queues each turn of a link apart, so a blocked turn holds its vehicles
-    while the others flow. Where background vehicles made the turn in the last
-    `window_s`: their mean time on i, less `link_s[i]`; where none did: the
+    while the others flow. Where vehicles drove through i and made the turn in the
+    last `window_s` (as in `queue_aware_link_times`): their mean time on i, less
+    `link_s[i]`; where none did: the
     longest time a vehicle waiting for the turn (`waiting`: its link, its next
     link, when it entered) has spent so far, less `link_s[i]`. Never below 0.
     """
@@ -210,7 +250,7 @@ def movement_delays_s(
         return np.where(keys[order][at] == k, order[at], -1)
 
     out = np.zeros(keys.size)
-    recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND)
+    recent = exits.where((exits.t_out_s > t_s - window_s) & exits.driven
                          & (exits.next_link >= 0))  # fmt: skip
     seen = np.zeros(keys.size, bool)
     if len(recent):
@@ -232,8 +272,10 @@ def movement_delays_s(
 
 
 TRAVERSALS_FILE = "traversals.csv.gz"  # in a run's output folder
-# vehicle: a taxi's id, or empty; next: the link it left to (empty at the end of the run)
-TRAVERSAL_COLUMNS = ("link", "t_in", "t_out", "vehicle", "next")
+# vehicle: a taxi's id, or empty; next: the link it left to (empty at the end of the run);
+# stopped: 1 if the taxi stopped or parked on the link, 0 if not, empty for background
+TRAVERSAL_COLUMNS = ("link", "t_in", "t_out", "vehicle", "next", "stopped")
+_FORMER_COLUMNS = 5  # files written before `stopped`: every taxi row counts as stopped
 
 
 def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
@@ -247,11 +289,14 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     lines = [",".join(TRAVERSAL_COLUMNS)] if new else []
     names = [*fleet_ids, ""]  # BACKGROUND (-1) indexes the empty name
     ids = [*link_ids, ""]  # -1 (no next link) indexes the empty name
+    flag = {True: "1", False: "0"}
     lines += [
-        f"{link_ids[link]},{t_in:.0f},{t_out:.0f},{names[vehicle]},{ids[nxt]}"
-        for link, t_in, t_out, vehicle, nxt in zip(
+        f"{link_ids[link]},{t_in:.0f},{t_out:.0f},{names[vehicle]},{ids[nxt]},"
+        f"{flag[stopped] if vehicle != BACKGROUND else ''}"
+        for link, t_in, t_out, vehicle, nxt, stopped in zip(
             chunk.link.tolist(), chunk.t_in_s.tolist(), chunk.t_out_s.tolist(),
-            chunk.vehicle.tolist(), chunk.next_link.tolist(), strict=True)
+            chunk.vehicle.tolist(), chunk.next_link.tolist(), chunk.stopped.tolist(),
+            strict=True)
     ]  # fmt: skip
     if not lines:
         return
@@ -276,9 +321,12 @@ def read_traversals(path: Path, link_index: Mapping[str, int],
                 rows.append(row)
     except (EOFError, gzip.BadGzipFile):
         pass  # the crash's unfinished member
-    if rows and tuple(rows[0]) == TRAVERSAL_COLUMNS:
+    if rows and tuple(rows[0]) in (TRAVERSAL_COLUMNS, TRAVERSAL_COLUMNS[:_FORMER_COLUMNS]):
         rows = rows[1:]
-    rows = [r for r in rows if len(r) == len(TRAVERSAL_COLUMNS) and r[0] in link_index]
+    width = len(rows[0]) if rows else 0  # one file has one width
+    if width not in (len(TRAVERSAL_COLUMNS), _FORMER_COLUMNS):
+        return Traversals.empty()
+    rows = [r for r in rows if len(r) == width and r[0] in link_index]
     if not rows:
         return Traversals.empty()
     return Traversals(
@@ -288,6 +336,8 @@ def read_traversals(path: Path, link_index: Mapping[str, int],
         np.fromiter((BACKGROUND if not r[3] else fleet.setdefault(r[3], len(fleet))
                      for r in rows), np.int64, len(rows)),
         np.fromiter((link_index.get(r[4], -1) for r in rows), np.int64, len(rows)),
+        np.fromiter((bool(r[3]) and (width == _FORMER_COLUMNS or r[5] == "1")
+                     for r in rows), bool, len(rows)),
     )
 
 
@@ -300,7 +350,8 @@ def fleet_traversals(path: Path) -> dict[str, list[tuple[str, float, float]]] | 
     try:
         with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
             for row in csv.reader(stream):
-                if len(row) == len(TRAVERSAL_COLUMNS) and row[3] and row[3] != "vehicle":
+                if (len(row) in (len(TRAVERSAL_COLUMNS), _FORMER_COLUMNS) and row[3]
+                        and row[3] != "vehicle"):  # fmt: skip
                     out.setdefault(row[3], []).append((row[0], float(row[1]), float(row[2])))
     except (EOFError, gzip.BadGzipFile):
         pass  # a crash's unfinished member
