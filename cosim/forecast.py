@@ -44,9 +44,7 @@ LOOKAHEAD_S = 240.0  # how far the forecast reaches; one set of times is taken t
 ANOMALY_TAU_S = 150.0
 TRAINING_SEED_OFFSET = 100
 PROFILE_MODES = ("oracle", "predictive")
-# 1 counted the taxis' own traversals (their idle stops) in the profile; 2 left them all
-# out; 3 counts those without a stop (and its training runs plan on them too)
-PROFILE_VERSION = 3
+PROFILE_VERSION = 2  # 1 counted the taxis' own traversals (their idle stops) in the profile
 
 
 def reference_config(config: Config) -> Config:
@@ -129,8 +127,7 @@ def profile_of_run(out_dir: Path, graph: LinkGraph) -> LinkTimeProfile:
         raise CosimError(f"{out_dir / TRAVERSALS_FILE}: no link traversals to learn from")
     return realized_profile(traversals, graph.link_time_s(meso=True),
                             t0_s=float(traversals.t_in_s.min()),
-                            t1_s=float(traversals.t_in_s.max()) + 1.0,
-                            fleet_driven=True)  # fmt: skip
+                            t1_s=float(traversals.t_in_s.max()) + 1.0)  # fmt: skip
 
 
 def load_profile(path: Path, graph: LinkGraph) -> LinkTimeProfile:

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from cosim.graph import LinkGraph
 from cosim.paths import binned_time_s, path_search
-from cosim.traffic.traversals import BACKGROUND, Traversals, mean_time_s
+from cosim.traffic.traversals import BACKGROUND, Traversals
 
 BIN_S = 60.0
 MAX_GAP_BINS = 5
@@ -47,29 +47,24 @@ class LinkTimeProfile:
 
 def realized_profile(
     traversals: Traversals, free_s: NDArray[np.float64], *, t0_s: float, t1_s: float,
-    bin_s: float = BIN_S, fleet_driven: bool = False,
+    bin_s: float = BIN_S,
 ) -> LinkTimeProfile:  # fmt: skip
-    """The profile of the background traversals entering in [t0_s, t1_s); with
-    `fleet_driven`, where no background vehicle entered a link in a bin, the taxis'
-    that drove it through (`mean_time_s`: what the planner's profiles learn from; a
-    queue of taxis alone is a queue). The ruler keeps to the background's, so that
-    the fleet's own queues do not lengthen the direct times its delays are measured
-    against."""
+    """The profile of the background traversals entering in [t0_s, t1_s)."""
     n_links = free_s.size
     n_bins = max(1, int(np.ceil((t1_s - t0_s) / bin_s)))
-    who = traversals.driven if fleet_driven else traversals.vehicle == BACKGROUND
-    keep = (who & np.isfinite(traversals.t_out_s)
+    keep = ((traversals.vehicle == BACKGROUND) & np.isfinite(traversals.t_out_s)
             & (traversals.t_in_s >= t0_s) & (traversals.t_in_s < t1_s))  # fmt: skip
     tr = traversals.where(keep)
     cell = tr.link * n_bins + ((tr.t_in_s - t0_s) // bin_s).astype(np.int64)
-    mean_flat, has_flat = mean_time_s(cell, tr, n_links * n_bins)
-    cell_mean, cell_has = mean_flat.reshape(n_links, n_bins), has_flat.reshape(n_links, n_bins)
+    total = np.bincount(cell, weights=tr.duration_s, minlength=n_links * n_bins)
+    count = np.bincount(cell, minlength=n_links * n_bins)
+    total, count = total.reshape(n_links, n_bins), count.reshape(n_links, n_bins)
     times = np.repeat(free_s[:, None], n_bins, axis=1).astype(np.float64)
     bins = np.arange(n_bins)
-    for link in np.flatnonzero(cell_has.any(axis=1)):
-        has = cell_has[link]
+    for link in np.flatnonzero(count.any(axis=1)):
+        has = count[link] > 0
         seen = bins[has]
-        mean = cell_mean[link, has]
+        mean = total[link, has] / count[link, has]
         filled = np.interp(bins, seen, mean)
         # Only near the bins that saw traffic; farther off the link is taken as empty.
         gap = np.abs(bins[:, None] - seen[None, :]).min(axis=1)

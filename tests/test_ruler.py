@@ -32,19 +32,6 @@ def test_profile_means_entries_per_bin_and_fills_gaps_near_them() -> None:
     assert prof.at(-100.0)[0] == 60.0 and prof.at(1e9)[0] == 10.0  # the edge bins hold on
 
 
-def test_the_planners_profile_counts_taxis_that_drove_through_and_the_ruler_does_not() -> None:
-    free = np.array([10.0, 5.0])
-    tr = Traversals(np.array([1, 1, 0, 0]), np.array([10.0, 20.0, 0.0, 5.0]),
-                    np.array([40.0, 320.0, 12.0, 45.0]), np.array([2, 3, BACKGROUND, 2]),
-                    np.array([-1, -1, -1, -1]), np.array([False, True, False, False]))  # fmt: skip
-    ruler = realized_profile(tr, free, t0_s=0.0, t1_s=120.0, bin_s=60.0)
-    planner = realized_profile(tr, free, t0_s=0.0, t1_s=120.0, bin_s=60.0, fleet_driven=True)
-    assert ruler.times_s[1].tolist() == [5.0, 5.0]
-    assert planner.times_s[1].tolist() == [30.0, 30.0]  # taxi 3 stopped there: left out
-    # Link 0: the background was seen there, so taxi 2's 40 s there is not counted.
-    assert ruler.times_s[0].tolist() == planner.times_s[0].tolist() == [12.0, 12.0]
-
-
 @st.composite
 def td_cases(draw: st.DrawFn) -> tuple[LinkGraph, LinkTimeProfile, int, int, float]:
     n = draw(st.integers(2, 7))

@@ -108,19 +108,15 @@ def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
 
 
 def test_estimator_signals_by_hand() -> None:
-    reading = np.array([10.0, 10.0, 10.0, 10.0])
-    exits = Traversals(np.array([0, 0, 1, 3, 0]), np.array([0.0, 50.0, 10.0, 60.0, 80.0]),
-                       np.array([40.0, 95.0, 90.0, 90.0, 92.0]),
-                       np.array([BACKGROUND, BACKGROUND, 3, 2, 1]), np.array([-1, -1, -1, -1, -1]),
-                       np.array([False, False, True, False, False]))  # fmt: skip
+    reading = np.array([10.0, 10.0, 10.0])
+    exits = Traversals(np.array([0, 0, 1]), np.array([0.0, 50.0, 10.0]),
+                       np.array([40.0, 95.0, 90.0]), np.array([BACKGROUND, BACKGROUND, 3]))
     on_link = (np.array([2, 0]), np.array([20.0, 10.0]))
     out = queue_aware_link_times(100.0, reading, exits, on_link, window_s=60.0)
     # link 0: the exit at 40 is outside the window, the one at 95 took 45 s (a vehicle on it
-    # for 90 s does not count where vehicles leave); link 1: the exit of a taxi that stopped
-    # on it is not used; link 2: nobody left it, and a vehicle has been on it for 80 s;
-    # link 3: a taxi drove it through in 30 s, and no background vehicle did (on link 0 the
-    # taxi that drove it in 12 s is not counted: the background was seen there).
-    assert out.tolist() == [45.0, 10.0, 80.0, 30.0]
+    # for 90 s does not count where vehicles leave); link 1: a taxi's exit (its stops count
+    # in it) is not used; link 2: nobody left it, and a vehicle has been on it for 80 s.
+    assert out.tolist() == [45.0, 10.0, 80.0]
 
 
 @pytest.fixture(scope="module")
@@ -229,23 +225,13 @@ def test_turn_delays_by_hand() -> None:
     20 s): 30 s more. Nobody turned to 2, but one vehicle has waited 70 s for it."""
     tails, heads = np.array([0, 0, 1, 2]), np.array([1, 2, 0, 0])
     link_s = np.array([20.0, 10.0, 10.0])
-    exits = Traversals(np.array([0, 0, 0, 0]), np.array([40.0, 50.0, 0.0, 45.0]),
-                       np.array([90.0, 100.0, 10.0, 95.0]),
-                       np.array([BACKGROUND, BACKGROUND, 1, 1]), np.array([1, 1, 2, 2]),
-                       np.array([False, False, False, True]))  # fmt: skip
+    exits = Traversals(np.array([0, 0, 0]), np.array([40.0, 50.0, 0.0]),
+                       np.array([90.0, 100.0, 10.0]), np.array([BACKGROUND, BACKGROUND, 1]),
+                       np.array([1, 1, 2]))  # fmt: skip
     waiting = (np.array([0, 0]), np.array([2, 1]), np.array([30.0, 95.0]))
     out = movement_delays_s(100.0, link_s, tails, heads, exits, waiting, window_s=60.0)
-    # arc 0->2: one taxi's exit is outside the window, the other's held its stop; the
-    # waiting vehicle sets it: 70 - 20
+    # arc 0->2: a taxi's exit does not count; the waiting vehicle sets it: 70 - 20
     assert out.tolist() == [30.0, 50.0, 0.0, 0.0]
-    driven = Traversals(np.array([0, 0]), np.array([60.0, 90.0]), np.array([100.0, 100.0]),
-                        np.array([1, 2]), np.array([2, 1]), np.array([False, False]))  # fmt: skip
-    got = movement_delays_s(100.0, link_s, tails, heads, driven, waiting, window_s=60.0)
-    # Only taxis drove these turns: 0 -> 2 in 40 s (20 over), 0 -> 1 in 10 s (never below 0).
-    assert got.tolist() == [0.0, 20.0, 0.0, 0.0]
-    both = Traversals.concat([exits, driven])
-    got = movement_delays_s(100.0, link_s, tails, heads, both, waiting, window_s=60.0)
-    assert got.tolist() == [30.0, 20.0, 0.0, 0.0]  # 0 -> 1: the background's, seen there
     fast = Traversals(np.array([1]), np.array([95.0]), np.array([100.0]),
                       np.array([BACKGROUND]), np.array([0]))  # fmt: skip
     none = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))

@@ -9,7 +9,8 @@ are not traversals (it neither entered nor left them at an end).
 
 A taxi's traversal is marked `stopped` if it held one of the taxi's stops (a
 pickup, a dropoff, parking at its route's end): its time then is not the
-link's. The kernel says so (`TraversalRecorder.mark_stopped`).
+link's. The kernel says so (`TraversalRecorder.mark_stopped`). The planner's
+link times still use the background's traversals alone (docs/method.md).
 
 `queue_aware_link_times` is the estimator the live modes plan on
 (docs/method.md, "Link times"): SUMO's mean speed sees only part of a queue,
@@ -47,11 +48,6 @@ class Traversals:
             object.__setattr__(self, "next_link", np.full(self.link.size, -1, np.int64))
         if self.stopped is None:
             object.__setattr__(self, "stopped", np.zeros(self.link.size, bool))
-
-    @property
-    def driven(self) -> NDArray[np.bool_]:
-        """The traversals whose time is the link's: background, and taxis' without a stop."""
-        return ~self.stopped
 
     @property
     def duration_s(self) -> NDArray[np.float64]:
@@ -192,50 +188,28 @@ class TraversalRecorder:
         return np.asarray(links, np.int64), np.asarray(t_in, np.float64)
 
 
-def mean_time_s(keys: NDArray[np.int64], tr: Traversals, size: int) -> tuple[
-        NDArray[np.float64], NDArray[np.bool_]]:  # fmt: skip
-    """Per key (a link, an arc, a link and bin) of the driven traversals `tr`: their mean
-    time, and whether any has one. The background's where it has any there, else the
-    taxis' that drove through: the taxis' fill in where the background is not seen
-    (a street only taxis use), and stay out where it is (with them the default
-    network's plans missed their dropoffs by 9 s more at p90, docs/method.md)."""
-    ok = keys >= 0
-    mean = np.zeros(size)
-    has = np.zeros(size, bool)
-    background = tr.vehicle == BACKGROUND
-    for who in (background, ~background & tr.driven):
-        pick = ok & who
-        count = np.bincount(keys[pick], minlength=size)
-        fill = (count > 0) & ~has
-        if fill.any():
-            total = np.bincount(keys[pick], weights=tr.duration_s[pick], minlength=size)
-            mean[fill] = total[fill] / count[fill]
-            has |= fill
-    return mean, has
-
-
 def queue_aware_link_times(
     t_s: float, reading_s: NDArray[np.float64], exits: Traversals,
     on_link: tuple[NDArray[np.int64], NDArray[np.float64]], *, window_s: float,
 ) -> NDArray[np.float64]:  # fmt: skip
     """Per link, the time a vehicle entering now is expected to spend on it.
 
-    Where vehicles drove through the link in the last `window_s` (background
-    ones, or where there are none, taxis that did not stop on it: `mean_time_s`):
-    the larger of their mean time on it and the time at SUMO's mean-speed
-    reading (`reading_s`). Where none did:
-    the larger of the reading and the longest time a background vehicle still
-    on it has spent so far (a queue that is not discharging, behind a red light
-    say, shows only there; a taxi still on a link may be waiting at a stop).
-    The longest time is not used where vehicles do leave: it is an extreme of
-    many, and planned routes add up the bias of every link (docs/method.md,
-    "Link times").
+    Where background vehicles left the link in the last `window_s`: the larger of
+    their mean time on it and the time at SUMO's mean-speed reading
+    (`reading_s`). Where none left it: the larger of the reading and the longest
+    time a background vehicle still on it has spent so far (a queue that is not
+    discharging, behind a red light say, shows only there). The longest time is
+    not used where vehicles do leave: it is an extreme of many, and planned
+    routes add up the bias of every link (docs/method.md, "Link times").
     """
     out = np.asarray(reading_s, np.float64).copy()
     n = out.size
-    recent = exits.where((exits.t_out_s > t_s - window_s) & exits.driven)
-    mean, has = mean_time_s(recent.link, recent, n)
-    out[has] = np.maximum(out[has], mean[has])
+    recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND))
+    count = np.bincount(recent.link, minlength=n)
+    has = count > 0
+    if has.any():
+        total = np.bincount(recent.link, weights=recent.duration_s, minlength=n)
+        out[has] = np.maximum(out[has], total[has] / count[has])
     links, t_in = on_link
     if links.size:
         spent = np.zeros(n)
@@ -254,9 +228,8 @@ def movement_delays_s(
     leaving link i towards j spends on it: the turn's own queue.
 
     Meso queues each turn of a link apart, so a blocked turn holds its vehicles
-    while the others flow. Where vehicles drove through i and made the turn in the
-    last `window_s` (as `mean_time_s` chooses them): their mean time on i, less
-    `link_s[i]`; where none did: the
+    while the others flow. Where background vehicles made the turn in the last
+    `window_s`: their mean time on i, less `link_s[i]`; where none did: the
     longest time a vehicle waiting for the turn (`waiting`: its link, its next
     link, when it entered) has spent so far, less `link_s[i]`. Never below 0.
     """
@@ -270,12 +243,16 @@ def movement_delays_s(
         return np.where(keys[order][at] == k, order[at], -1)
 
     out = np.zeros(keys.size)
-    recent = exits.where((exits.t_out_s > t_s - window_s) & exits.driven
+    recent = exits.where((exits.t_out_s > t_s - window_s) & (exits.vehicle == BACKGROUND)
                          & (exits.next_link >= 0))  # fmt: skip
     seen = np.zeros(keys.size, bool)
     if len(recent):
-        mean, seen = mean_time_s(arc_of(recent.link, recent.next_link), recent, keys.size)
-        out[seen] = mean[seen] - link_s[tails[seen]]
+        arcs = arc_of(recent.link, recent.next_link)
+        ok = arcs >= 0
+        total = np.bincount(arcs[ok], weights=recent.duration_s[ok], minlength=keys.size)
+        count = np.bincount(arcs[ok], minlength=keys.size)
+        seen = count > 0
+        out[seen] = total[seen] / count[seen] - link_s[tails[seen]]
     links, nexts, t_in = waiting
     if links.size:
         arcs = arc_of(links, nexts)
