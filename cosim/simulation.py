@@ -25,7 +25,9 @@ announced by a `phase` event, so a crash names the last one):
    (`cosim.forecast`);
 6. **snapshot**: vehicles with their passengers and committed requests, and
    the pool;
-7. **policy**: plans, rejections and the epoch record;
+7. **policy**: plans, rejections and the epoch record (before the first, the
+   dispatcher runs once on a small synthetic snapshot, so that compiling its
+   kernels does not eat into that epoch's wall-clock trip budget);
 8. **apply**: each plan with new pickups goes to SUMO (`dispatchTaxi`) unless a
    guard finds it unsafe, and the taxi is set on the planner's route through
    its stops (`dispatch.follow_plan`); a refusal is a fault and its requests
@@ -60,6 +62,7 @@ from cosim._io import ensure_output_dir
 from cosim.config import Config
 from cosim.demand.build import build_demand
 from cosim.dispatch.model import Onboard, Request, Snapshot, Stop, Vehicle
+from cosim.dispatch.policies import warm_up
 from cosim.dispatch.registry import PolicySpec, policy_spec
 from cosim.events import (
     Dispatched,
@@ -255,6 +258,7 @@ class EpochLoop:
             pending = self.ledger.in_state(State.FUTURE)
             next_person = 0
             k, t_end = 0, begin
+            warmed = False  # whether the dispatcher's kernels are compiled (`warm_up`)
             while True:
                 k += 1
                 if self.stop():
@@ -309,6 +313,9 @@ class EpochLoop:
                 self._phase(t_end, k, "snapshot")  # the oracle phase is done within the read
                 snapshot = self._snapshot(taxis, t_end)
                 self._phase(t_end, k, "policy")
+                if not warmed:
+                    warm_up(self.plan_oracle, cfg.dispatch, t_s=t_end)
+                    warmed = True
                 result = policy(snapshot)
                 rec = result.record
                 self._phase(t_end, k, "apply")

@@ -346,6 +346,33 @@ def test_a_late_vehicle_on_its_pickups_link_goes_round_the_loop() -> None:
     assert partial.loop_s(0) == 60.0
 
 
+def test_the_warm_up_compiles_the_kernels_an_epoch_times(tmp_path) -> None:
+    """In a fresh process with an empty numba cache, `warm_up` compiles the kernels the
+    trip budget's clock runs over (trip layers, shareable pairs) before any epoch."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from cosim.config import DispatchConfig\n"
+        "from cosim.dispatch.policies import warm_up\n"
+        "from cosim.dispatch.routing import route_layer\n"
+        "from cosim.dispatch.shareability import _pairs_feasible\n"
+        "from cosim.graph import load_link_graph\n"
+        "from cosim.paths import TravelTimeOracle\n"
+        "kernels = (route_layer, _pairs_feasible)\n"
+        "before = [len(k.signatures) for k in kernels]\n"
+        "oracle = TravelTimeOracle(load_link_graph('networks/annarbor/network.net.xml.gz'))\n"
+        "warm_up(oracle, DispatchConfig(), t_s=62100.0)\n"
+        "print(before, [len(k.signatures) for k in kernels])\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True,
+                         text=True, timeout=600, check=True)  # fmt: skip
+    assert out.stdout.split() == ["[0,", "0]", "[1,", "1]"], out.stdout
+
+
 def test_a_slow_driver_is_planned_slower() -> None:
     """Vehicle.slowness stretches every leg: the same pickup is made later, and one that
     only a driver at the limit reaches in time is not planned for a slow one."""

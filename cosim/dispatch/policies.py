@@ -211,6 +211,23 @@ class Dispatcher:
         )
 
 
+def warm_up(oracle: TravelTimeOracle, config: DispatchConfig, *, t_s: float) -> None:
+    """Run the dispatcher once on a small synthetic snapshot at `t_s` and drop its
+    result, so that numba compiles its kernels (cached on disk after the first time)
+    before an epoch counts the wall-clock trip budget (`trip_budget_s`). On a cold
+    cache the first epoch's first vehicle otherwise spent its budget compiling and
+    lost its trips beyond one request: a fresh install's first run of a seed
+    differed from its second."""
+    from cosim.dispatch.snapshots import synthetic_snapshot
+
+    # Trip ends near one another, so that vehicles have candidates and pairs share.
+    near = np.argsort(oracle.from_links([0])[0])[: min(oracle.n_links, 60)]
+    rng = np.random.default_rng(0)
+    snapshot = synthetic_snapshot(oracle, near, rng.permutation(near), n_vehicles=6, n_new=6,
+                                  t_s=t_s, capacity=4, seed=0)  # fmt: skip
+    Dispatcher(oracle, config, w_r=0.0)(snapshot)
+
+
 def make_policy(
     name: str, oracle: TravelTimeOracle, config: DispatchConfig, *,
     link_region: NDArray[np.int64] | None = None,
