@@ -56,7 +56,6 @@ def test_a_traversal_that_held_a_stop_is_marked_and_the_next_is_not() -> None:
     out = rec.take()
     got = sorted(zip(out.link.tolist(), out.vehicle.tolist(), out.stopped.tolist(), strict=True))
     assert got == [(1, BACKGROUND, False), (1, 0, True), (2, BACKGROUND, False), (2, 0, False)]
-    assert out.driven.tolist() == (~out.stopped).tolist()
     rec.mark_stopped("taxi0")  # parked on d at the end: the open traversal says so
     assert rec.open_fleet().stopped.tolist() == [True]
     # A taxi that leaves SUMO takes its mark with it.

@@ -289,10 +289,10 @@ class SumoKernel:
         v = libsumo.vehicle
         sim = libsumo.simulation
         departed = sim.getDepartedIDList()
+        ends = {x: self._last_links(x) for x in departed if x in self.fleet}
         route_last = self._route_last
-        for x in departed:
-            if x in self.fleet:
-                route_last[x] = self._last_links(x)[0]
+        for x, (last, _) in ends.items():
+            route_last[x] = last
         for x in arrived:
             route_last.pop(x, None)
         if self.read_every_vehicle:
@@ -310,8 +310,8 @@ class SumoKernel:
         for x in departed:
             polled.add(x)
             factor[x] = v.getSpeedFactor(x)
-            if x in self.fleet:
-                route_end[x] = self._last_links(x)[1]
+            if x in ends:
+                route_end[x] = ends[x][1]
         polled.update(sim.getEndingTeleportIDList())  # a teleport jumps links
         while due and due[0][0] <= now:
             polled.add(heapq.heappop(due)[1])
