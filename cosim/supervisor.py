@@ -15,6 +15,7 @@ request file, say) is re-raised here as the same one-line `CosimError`.
 
 from __future__ import annotations
 
+import faulthandler
 import multiprocessing as mp
 import os
 import signal
@@ -78,6 +79,18 @@ def _child(config: Config, out: str, progress: bool, sumo_options: list[str], co
     from tqdm import tqdm
 
     tqdm.set_lock(threading.RLock())
+    # A crash inside SUMO kills this process with no Python exception to tell: faulthandler
+    # writes the Python stack of that moment (which libsumo call, from where) to crash.log.
+    crash_log = Path(out, CRASH_LOG)
+    fault_stream = open(crash_log, "w", encoding="utf-8")  # noqa: SIM115  # held to the end
+    faulthandler.enable(file=fault_stream)
+
+    def no_fault_log() -> None:
+        faulthandler.disable()
+        fault_stream.close()
+        if crash_log.exists() and crash_log.stat().st_size == 0:
+            crash_log.unlink()
+
     try:
         from cosim.simulation import EpochLoop
         from cosim.traffic.sumo import SumoKernel
@@ -87,12 +100,15 @@ def _child(config: Config, out: str, progress: bool, sumo_options: list[str], co
         loop = EpochLoop(config, out, progress=progress, sumo_options=sumo_options,
                          stop=lambda: bool(stopping["signal"]))  # fmt: skip
         status = loop.run()
+        no_fault_log()
         conn.send(("done", status, stopping["signal"]))
     except CosimError as exc:
+        no_fault_log()
         conn.send(("error", str(exc), 0))
         sys.exit(2)
     except BaseException as exc:  # the run is lost either way: say why, then die
-        Path(out, CRASH_LOG).write_text(traceback.format_exc(), encoding="utf-8")
+        no_fault_log()
+        crash_log.write_text(traceback.format_exc(), encoding="utf-8")
         conn.send(("crash", f"{type(exc).__name__}: {' '.join(str(exc).split())}", 0))
         sys.exit(1)
 
@@ -189,6 +205,11 @@ def run_supervised(
                           f"interrupted by {name} {where}; partial results in {out}")  # fmt: skip
     if code is not None and code < 0:
         why = f"killed by {signal.Signals(-code).name}"
+        log = out / CRASH_LOG
+        if log.exists() and log.stat().st_size:  # faulthandler's Python stack of the crash
+            why += f"; its Python stack in {log}"
+        else:  # SIGKILL, say: nothing could be written
+            log.unlink(missing_ok=True)
     elif message is not None and message[0] == "crash":
         why = f"{message[1]} (traceback in {out / CRASH_LOG})"
     else:

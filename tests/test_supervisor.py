@@ -78,6 +78,25 @@ def test_sumo_child_killed_leaves_a_crashed_summary(small_town: Path, tmp_path: 
     summary = partial_outputs(out, "crashed")
     reasons = summary["unfinished_reasons"]
     assert reasons and all("when SUMO crashed" in r for r in reasons)
+    assert not (out / "crash.log").exists()  # a SIGKILL leaves nothing to tell
+
+
+def test_a_crash_inside_sumo_leaves_the_python_stack_of_that_moment(
+    small_town: Path, tmp_path: Path
+) -> None:
+    """A segfault in libsumo raises no Python exception; the child's faulthandler writes
+    where the loop was to crash.log, and the parent's line points there."""
+    out = tmp_path / "run"
+    proc = start_run(small_town, out)
+    wait_for_epochs(out, proc)
+    os.kill(sumo_child(proc.pid), signal.SIGSEGV)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 3 and "Traceback" not in stderr
+    line = stderr.strip().splitlines()[-1]
+    assert "SIGSEGV" in line and f"Python stack in {out / 'crash.log'}" in line
+    stack = (out / "crash.log").read_text()
+    assert "Fatal Python error: Segmentation fault" in stack and "cosim/simulation.py" in stack
+    partial_outputs(out, "crashed")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
