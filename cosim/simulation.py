@@ -519,7 +519,8 @@ class EpochLoop:
             res = sequence + [kernel.reservation_of[p] for p in missing]
             reason = self._unsafe(kernel, tx, [(s.edge, s.pos_m) for s in pending])
             if not dispatch_is_safe(kernel.taxi_state(tx.id), kernel.next_customer_stop(tx.id),
-                                    self._open_persons()):  # fmt: skip
+                                    self._open_persons(),
+                                    at_stop=kernel.at_stop(tx.id)):  # fmt: skip
                 reason = IN_PROGRESS
             if reason is not None or not res:
                 continue  # tried again next epoch
@@ -628,7 +629,8 @@ class EpochLoop:
                 reason = "the taxi is gone"
             else:
                 next_person = kernel.next_customer_stop(vid)
-                if not dispatch_is_safe(kernel.taxi_state(vid), next_person, open_now):
+                if not dispatch_is_safe(kernel.taxi_state(vid), next_person, open_now,
+                                        at_stop=kernel.at_stop(vid)):  # fmt: skip
                     reason = IN_PROGRESS
                 else:
                     reason = self._unsafe(kernel, by_id[vid], [
@@ -736,12 +738,19 @@ def kernel_time(kernel: SumoKernel, default_s: float) -> float:
     return kernel.time_s() if kernel.running else default_s
 
 
-def dispatch_is_safe(taxi_state: int, next_stop_person: str | None, open_now: set[str]) -> bool:
+def dispatch_is_safe(taxi_state: int, next_stop_person: str | None, open_now: set[str], *,
+                     at_stop: bool = False) -> bool:  # fmt: skip
     """Whether re-dispatching a taxi now is safe (DESIGN.md 4b).
 
     Re-dispatching while a pickup or dropoff stop is in progress can crash
-    SUMO meso. A busy taxi (state 1-3) whose next customer stop belongs to a
-    person with no open ride (not waiting, committed or on board) is at such a stop. An idle taxi
-    (state 0) still lists the dropoff it idles at, which is harmless.
+    SUMO meso. A busy taxi (state 1-3) is at such a stop if it has reached its
+    next stop (`at_stop`: waiting there for a customer still on the way, say;
+    `dispatchTaxi` then segfaulted on the city network) or if that stop belongs
+    to a person with no open ride (not waiting, committed or on board). An idle
+    taxi (state 0) still lists the dropoff it idles at, which is harmless.
     """
-    return taxi_state == 0 or next_stop_person is None or next_stop_person in open_now
+    if taxi_state == 0:
+        return True
+    if at_stop:
+        return False
+    return next_stop_person is None or next_stop_person in open_now

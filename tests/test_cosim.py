@@ -273,6 +273,9 @@ def test_dispatch_guard() -> None:
     assert dispatch_is_safe(1, None, open_res)
     assert dispatch_is_safe(2, "p1", open_res)
     assert not dispatch_is_safe(2, "gone", open_res)  # busy, at a stop of a finished customer
+    # Busy and at its next stop, its customer still to board (the city run's segfault).
+    assert not dispatch_is_safe(1, "p1", open_res, at_stop=True)
+    assert dispatch_is_safe(0, "p1", open_res, at_stop=True)  # parked where it idles
 
 
 def test_a_refused_dispatch_does_not_end_the_run(small_town: Path) -> None:

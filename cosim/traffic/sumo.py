@@ -496,6 +496,12 @@ class SumoKernel:
         acts = _STOP_ACTS.findall(stops[0].actType) if stops else []
         return str(acts[0][1]) if acts else None
 
+    def at_stop(self, taxi_id: str) -> bool:
+        """Whether the taxi has reached its next stop and not left it (SUMO sets a stop's
+        arrival when it is reached; meso's `isStopped` does not say)."""
+        stops = libsumo.vehicle.getStops(taxi_id, 1)
+        return bool(stops) and stops[0].arrival >= 0
+
     def dispatch(self, taxi_id: str, reservation_ids: Sequence[str]) -> str | None:
         """Send the taxi through the reservations in order; None, or why SUMO refused."""
         try:
