@@ -518,9 +518,9 @@ class EpochLoop:
             missing = [p for p in missing if p in kernel.reservation_of]
             res = sequence + [kernel.reservation_of[p] for p in missing]
             reason = self._unsafe(kernel, tx, [(s.edge, s.pos_m) for s in pending])
-            if not dispatch_is_safe(kernel.taxi_state(tx.id), kernel.next_customer_stop(tx.id),
-                                    self._open_persons(),
-                                    at_stop=kernel.at_stop(tx.id)):  # fmt: skip
+            next_person, at_stop = kernel.next_stop(tx.id)
+            if not dispatch_is_safe(kernel.taxi_state(tx.id), next_person, self._open_persons(),
+                                    at_stop=at_stop):  # fmt: skip
                 reason = IN_PROGRESS
             if reason is not None or not res:
                 continue  # tried again next epoch
@@ -628,9 +628,9 @@ class EpochLoop:
             elif vid not in by_id or vid not in kernel.fleet:
                 reason = "the taxi is gone"
             else:
-                next_person = kernel.next_customer_stop(vid)
+                next_person, at_stop = kernel.next_stop(vid)
                 if not dispatch_is_safe(kernel.taxi_state(vid), next_person, open_now,
-                                        at_stop=kernel.at_stop(vid)):  # fmt: skip
+                                        at_stop=at_stop):  # fmt: skip
                     reason = IN_PROGRESS
                 else:
                     reason = self._unsafe(kernel, by_id[vid], [

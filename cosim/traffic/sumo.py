@@ -490,17 +490,15 @@ class SumoKernel:
         length = libsumo.lane.getLength(f"{edge}_0")
         return length / max(1, int(length / MESO_SEGMENT_M + 0.5))
 
-    def next_customer_stop(self, taxi_id: str) -> str | None:
-        """The person of the taxi's next stop if it is a pickup or dropoff, else None."""
+    def next_stop(self, taxi_id: str) -> tuple[str | None, bool]:
+        """The person of the taxi's next stop if it is a pickup or dropoff (else None), and
+        whether the taxi has reached that stop and not left it (SUMO sets a stop's arrival
+        when it is reached; meso's `isStopped` does not say)."""
         stops = libsumo.vehicle.getStops(taxi_id, 1)
-        acts = _STOP_ACTS.findall(stops[0].actType) if stops else []
-        return str(acts[0][1]) if acts else None
-
-    def at_stop(self, taxi_id: str) -> bool:
-        """Whether the taxi has reached its next stop and not left it (SUMO sets a stop's
-        arrival when it is reached; meso's `isStopped` does not say)."""
-        stops = libsumo.vehicle.getStops(taxi_id, 1)
-        return bool(stops) and stops[0].arrival >= 0
+        if not stops:
+            return None, False
+        acts = _STOP_ACTS.findall(stops[0].actType)
+        return (str(acts[0][1]) if acts else None), stops[0].arrival >= 0
 
     def dispatch(self, taxi_id: str, reservation_ids: Sequence[str]) -> str | None:
         """Send the taxi through the reservations in order; None, or why SUMO refused."""
