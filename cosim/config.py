@@ -154,6 +154,11 @@ class PartitionConfig:
     # MDS space) or "medoid" (its trip-end link the region's trip ends reach soonest on
     # average, by free-flow travel time).
     centre: str = "medoid"
+    # Trip ends on one link: "apart", each a point of the chain on its own, as the
+    # paper's (K then falls as `points` grows: 25, 22 and 13 regions at 4,000, 8,000 and
+    # 16,000); "together", they move as one point, which the partition prior counts
+    # once, so the components hold still as `points` grows (docs/partition.md).
+    repeats: str = "apart"
 
 
 @dataclass(frozen=True)
@@ -233,6 +238,7 @@ _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
     ("partition", "link_rule"): "predictive", ("partition", "init"): "kmeans",
     ("partition", "centre"): "mean", ("partition", "split_merge"): 150,
+    ("partition", "repeats"): "apart",
 }
 
 
@@ -276,6 +282,7 @@ _CHOICES = {
     ("partition", "link_rule"): ("predictive", "travel_time"),
     ("partition", "init"): ("kmeans", "single"),
     ("partition", "centre"): ("mean", "medoid"),
+    ("partition", "repeats"): ("together", "apart"),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.stats import multivariate_t
@@ -237,8 +239,8 @@ def test_the_tempered_predictive_is_student_t_at_power_one() -> None:
         comp.add(x)
     steps = gamma_steps(4, prior.nu0, 1.0, comp.n)
     for x in rng.normal(size=(5, 4)) * 3:
-        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, prior.kappa0, prior.nu0, 1.0, steps,
-                np.empty(4))
+        args = (comp.n, comp.mean, comp.chol, comp.logdet, x, 1, prior.kappa0, prior.nu0, 1.0,
+                steps, np.empty(4))
         assert _log_pred_tempered(*args) == pytest.approx(_log_pred(*args), rel=1e-10)
 
 
@@ -344,8 +346,8 @@ def test_the_split_merge_statistics_against_the_points(zeta: float) -> None:
     kappa0, mu0, chol0, logdet0 = prior.kernel_args()
     steps = _steps_for(prior, zeta, x.shape[0])
     side, _, n2, mean2, chol2, logdet2 = _allocate(
-        x, 0, 1, others, np.empty(0, np.bool_), rng.random(others.size), kappa0,
-        float(prior.nu0), mu0, chol0, logdet0, zeta, steps,
+        x, np.ones(x.shape[0], np.int64), 0, 1, others, np.empty(0, np.bool_),
+        rng.random(others.size), kappa0, float(prior.nu0), mu0, chol0, logdet0, zeta, steps,
     )  # fmt: skip
     groups = [np.concatenate([[0], others[side]]), np.concatenate([[1], others[~side]])]
     for s, members in enumerate(groups):
@@ -363,3 +365,52 @@ def test_the_split_merge_statistics_against_the_points(zeta: float) -> None:
         kappa = prior.kappa0 + x.shape[0]
         np.testing.assert_allclose(chol_all @ chol_all.T,
                                    shape * kappa * df / (kappa + 1), rtol=1e-9)  # fmt: skip
+
+
+def _set_partitions(n: int) -> list[tuple[int, ...]]:
+    """Every partition of range(n), as labels numbered in order of first appearance."""
+    out: list[tuple[int, ...]] = [()]
+    for _ in range(n):
+        out = [(*p, k) for p in out for k in range(max(p, default=-1) + 2)]
+    return out
+
+
+def _canonical(labels: np.ndarray) -> tuple[int, ...]:
+    seen: dict[int, int] = {}
+    return tuple(seen.setdefault(int(v), len(seen)) for v in labels)
+
+
+@pytest.mark.parametrize(("zeta", "grouped"), [(1.0, False), (0.4, False), (1.0, True),
+                                              (0.4, True)])  # fmt: skip
+def test_the_chain_samples_the_exact_posterior_over_partitions(zeta: float, grouped: bool) -> None:
+    """Gibbs and split-merge together against the posterior by enumeration of all 52
+    partitions of five distinct points: each component weighs alpha Gamma(its distinct
+    points) times the tempered marginal of its points (checked against quadrature).
+    Grouped, the five are repeated 3, 1, 2, 1 and 1 times and move with their repeats."""
+    from scipy.special import gammaln
+
+    prior = NormalWishart(np.zeros(2), 0.5, 4.0, 0.6 * np.eye(2))
+    atoms = np.array([[0.0, 0.1], [0.3, -0.2], [1.4, 1.1], [1.7, 0.9], [0.8, 0.5]])
+    mult = np.array([3, 1, 2, 1, 1]) if grouped else np.ones(5, np.int64)
+    x = np.repeat(atoms, mult, axis=0)
+    first = np.concatenate([[0], np.cumsum(mult)[:-1]])  # each atom's first point
+    alpha = 0.8
+    parts = _set_partitions(5)
+    log_p = np.array([
+        sum(math.log(alpha) + gammaln(np.sum(np.array(p) == k))
+            + log_marginal(np.repeat(atoms, mult * (np.array(p) == k), axis=0), prior,
+                           zeta=zeta) for k in set(p))
+        for p in parts
+    ])  # fmt: skip
+    exact = np.exp(log_p - log_p.max())
+    exact /= exact.sum()
+    model = DPGMM(alpha=alpha, mu0=prior.mu0, kappa0=prior.kappa0, nu0=prior.nu0,
+                  psi0=prior.psi0, n_sweeps=6_000, split_merge=2, init="single",
+                  likelihood_power=zeta, group_repeats=grouped, random_state=4).fit(x)  # fmt: skip
+    if grouped:  # repeats share their label in every sample
+        assert all((row[first].repeat(mult) == row).all() for row in model.label_trace_)
+    index = {p: i for i, p in enumerate(parts)}
+    freq = np.bincount([index[_canonical(row[first])] for row in model.label_trace_[500:]],
+                       minlength=len(parts)) / (model.n_sweeps - 500)  # fmt: skip
+    # 6,000 sweeps come within about 0.03 in total variation.
+    assert 0.5 * np.abs(freq - exact).sum() < 0.07

@@ -164,7 +164,7 @@ def main() -> int:
                       n_sweeps=args.sweeps or part.sweeps, split_merge=part.split_merge,
                       random_state=seed,
                       sample_alpha=args.learn_hyper, sample_scale=args.learn_hyper,
-                      likelihood_power=zeta).fit(x)
+                      likelihood_power=zeta, group_repeats=part.repeats == "together").fit(x)
         print(f"chain {seed}: " + ", ".join(f"{key} {value:.4g}"
                                             for key, value in model.trace_[-1].items()),
               file=sys.stderr)  # fmt: skip

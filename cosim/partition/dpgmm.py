@@ -21,6 +21,11 @@ mean of a component covariance is the data covariance divided by
 `cov_shrink` (default 20: a component is expected to span about a fifth of the
 data in each direction; smaller values give fewer, broader regions).
 
+With `group_repeats`, points that repeat (trip ends on one link) move together: the
+chain runs over the distinct points, each weighing its repeats in the likelihood and
+counting once in the Chinese restaurant process, so that a larger sample of the same
+demand does not make each new component dearer.
+
 Optionally the sampler also learns two of them after each sweep:
 `sample_alpha` draws the concentration under a Gamma(shape, rate) prior by
 Escobar and West's (1995) auxiliary-variable step, and `sample_scale` draws
@@ -81,38 +86,41 @@ def _logdet(lower: Array) -> float:
 # In _add and _remove the log-determinant moves by the log of the rank-one update's
 # determinant ratio: one log instead of d, and no temporaries (`work`: scratch of length d).
 @njit(cache=True)
-def _add(n, mean, chol, logdet, k, x, kappa0, zeta, work):
-    # Each point weighs zeta (the likelihood's power); at zeta = 1 the textbook update.
+def _add(n, mean, chol, logdet, k, x, c, kappa0, zeta, work):
+    # Each point weighs zeta (the likelihood's power), so c repeats of x weigh zeta c;
+    # at zeta = 1 and c = 1 the textbook update. n counts the repeats.
+    w = zeta * c
     kappa = kappa0 + zeta * n[k]
-    scale = math.sqrt(zeta * kappa / (kappa + zeta))
-    step = zeta / (kappa + zeta)
+    scale = math.sqrt(w * kappa / (kappa + w))
+    step = w / (kappa + w)
     mean_k = mean[k]
     for r in range(x.size):
         diff = x[r] - mean_k[r]
         work[r] = diff * scale
         mean_k[r] += step * diff
     ratio = _chol_rank1(chol[k], work, 1.0)
-    n[k] += 1
+    n[k] += c
     logdet[k] += math.log(ratio)
 
 
 @njit(cache=True)
-def _remove(n, mean, chol, logdet, k, x, kappa0, mu0, chol0, logdet0, zeta, work):
-    if n[k] == 1:
+def _remove(n, mean, chol, logdet, k, x, c, kappa0, mu0, chol0, logdet0, zeta, work):
+    if n[k] == c:
         n[k] = 0
         mean[k] = mu0
         chol[k] = chol0
         logdet[k] = logdet0
         return True
+    w = zeta * c
     kappa = kappa0 + zeta * n[k]
-    scale = math.sqrt(zeta * (kappa - zeta) / kappa)
+    scale = math.sqrt(w * (kappa - w) / kappa)
     mean_k = mean[k]
     for r in range(x.size):
-        without = (kappa * mean_k[r] - zeta * x[r]) / (kappa - zeta)
+        without = (kappa * mean_k[r] - w * x[r]) / (kappa - w)
         work[r] = (x[r] - without) * scale
         mean_k[r] = without
     ratio = _chol_rank1(chol[k], work, -1.0)
-    n[k] -= 1
+    n[k] -= c
     if ratio <= 0.0:
         return False
     logdet[k] += math.log(ratio)
@@ -125,12 +133,13 @@ _FAST = {"reassoc", "contract", "nsz", "arcp"}
 
 
 @njit(cache=True)
-def _log_pred(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps, z):
-    """log posterior predictive of x under one component: Student-t at zeta = 1, else
-    the ratio of the tempered marginals with and without x (`steps`: gamma_steps;
-    `z`: scratch of length d)."""
-    if zeta != 1.0:
-        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps, z)
+def _log_pred(n_k, mean_k, chol_k, logdet_k, x, c, kappa0, nu0, zeta, steps, z):
+    """log posterior predictive of c repeats of x under one component: Student-t at
+    zeta = 1 and c = 1, else the ratio of the tempered marginals with and without them
+    (`steps`: gamma_steps; `z`: scratch of length d)."""
+    if zeta != 1.0 or c != 1:
+        return _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, c, kappa0, nu0, zeta,
+                                  steps, z)  # fmt: skip
     d = x.size
     kappa = kappa0 + n_k
     df = nu0 + n_k - d + 1.0
@@ -158,17 +167,22 @@ def _maha(mean_k, chol_k, x, z):
 
 
 @njit(cache=True)
-def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, kappa0, nu0, zeta, steps, z):
+def _log_pred_tempered(n_k, mean_k, chol_k, logdet_k, x, c, kappa0, nu0, zeta, steps, z):
     d = x.size
+    w = zeta * c
     kappa = kappa0 + zeta * n_k
     nu = nu0 + zeta * n_k
-    grown = kappa + zeta
-    logdet_new = logdet_k + math.log1p(zeta * kappa / grown * _maha(mean_k, chol_k, x, z))
-    total = -0.5 * zeta * d * math.log(math.pi) + 0.5 * d * (math.log(kappa) - math.log(grown))
-    total += 0.5 * nu * logdet_k - 0.5 * (nu + zeta) * logdet_new
-    # The multigamma ratio depends on n_k alone; looked up, as its 2d lgamma calls
-    # made this predictive 3.3 times the Student-t's cost.
-    return total + steps[n_k]
+    grown = kappa + w
+    logdet_new = logdet_k + math.log1p(w * kappa / grown * _maha(mean_k, chol_k, x, z))
+    total = -0.5 * w * d * math.log(math.pi) + 0.5 * d * (math.log(kappa) - math.log(grown))
+    total += 0.5 * nu * logdet_k - 0.5 * (nu + w) * logdet_new
+    # The multigamma ratio depends on n_k and c alone; looked up, as its 2d lgamma
+    # calls made this predictive 3.3 times the Student-t's cost.
+    if c == 1:
+        return total + steps[n_k]
+    for m in range(n_k, n_k + c):
+        total += steps[m]
+    return total
 
 
 def gamma_steps(d: int, nu0: float, zeta: float, n_max: int) -> Array:
@@ -193,9 +207,11 @@ def _index_active(active, idx):
 
 
 @njit(cache=True)
-def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kappa0, nu0, mu0,
-                 chol0, logdet0, log_alpha, prior_pred, zeta, steps):  # fmt: skip
-    """One sweep of single-site collapsed Gibbs; returns False on a numerical failure."""
+def _gibbs_sweep(x, mult, labels, order, uniforms, n, atoms, mean, chol, logdet, active, kappa0,
+                 nu0, mu0, chol0, logdet0, log_alpha, prior_pred, zeta, steps):  # fmt: skip
+    """One sweep of single-site collapsed Gibbs over the distinct points (x, each
+    repeated mult times; n counts repeats, atoms distinct points, which the CRP
+    counts); returns False on a numerical failure."""
     # Only the active slots are visited, in slot order (a few dozen of 1,024); the list
     # is rebuilt when a component empties or opens, which is rare.
     z = np.empty(x.shape[1])
@@ -206,16 +222,19 @@ def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kapp
     for t in range(order.size):
         i = order[t]
         k = labels[i]
-        if not _remove(n, mean, chol, logdet, k, x[i], kappa0, mu0, chol0, logdet0, zeta, work):
+        c = mult[i]
+        if not _remove(n, mean, chol, logdet, k, x[i], c, kappa0, mu0, chol0, logdet0, zeta,
+                       work):  # fmt: skip
             return False
+        atoms[k] -= 1
         if n[k] == 0:
             active[k] = False
             m, free = _index_active(active, idx)
         top = -np.inf
         for a in range(m):
             j = idx[a]
-            weight[a] = math.log(n[j]) + _log_pred(
-                n[j], mean[j], chol[j], logdet[j], x[i], kappa0, nu0, zeta, steps, z
+            weight[a] = math.log(atoms[j]) + _log_pred(
+                n[j], mean[j], chol[j], logdet[j], x[i], c, kappa0, nu0, zeta, steps, z
             )
             top = max(top, weight[a])
         fresh = log_alpha + prior_pred[i] if free >= 0 else -np.inf
@@ -244,15 +263,17 @@ def _gibbs_sweep(x, labels, order, uniforms, n, mean, chol, logdet, active, kapp
                 m, free = _index_active(active, idx)
             else:  # round-off left the target past the last weight
                 pick = last
-        _add(n, mean, chol, logdet, pick, x[i], kappa0, zeta, work)
+        _add(n, mean, chol, logdet, pick, x[i], c, kappa0, zeta, work)
+        atoms[pick] += 1
         labels[i] = pick
     return True
 
 
 @njit(cache=True)
-def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0, zeta,
-              steps):  # fmt: skip
-    """Sequential allocation of `others` between the components of i and of j.
+def _allocate(x, mult, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, logdet0,
+              zeta, steps):  # fmt: skip
+    """Sequential allocation of `others` between the components of i and of j (the
+    distinct points, each repeated mult times; the CRP counts distinct points).
 
     With `fixed_side` empty the sides are sampled (a split proposal); otherwise
     they are those given (the reverse move of a merge). Returns (side, log q) and the
@@ -260,6 +281,7 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
     """
     d = x.shape[1]
     n = np.zeros(2, dtype=np.int64)
+    atoms = np.ones(2)
     mean = np.empty((2, d))
     chol = np.empty((2, d, d))
     logdet = np.empty(2)
@@ -269,16 +291,17 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
         logdet[s] = logdet0
     z = np.empty(d)
     work = np.empty(d)
-    _add(n, mean, chol, logdet, 0, x[i], kappa0, zeta, work)
-    _add(n, mean, chol, logdet, 1, x[j], kappa0, zeta, work)
+    _add(n, mean, chol, logdet, 0, x[i], mult[i], kappa0, zeta, work)
+    _add(n, mean, chol, logdet, 1, x[j], mult[j], kappa0, zeta, work)
     side = np.empty(others.size, dtype=np.bool_)
     log_q = 0.0
     for t in range(others.size):
         p = others[t]
-        la = math.log(n[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], kappa0, nu0,
-                                        zeta, steps, z)  # fmt: skip
-        lb = math.log(n[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], kappa0, nu0,
-                                        zeta, steps, z)  # fmt: skip
+        c = mult[p]
+        la = math.log(atoms[0]) + _log_pred(n[0], mean[0], chol[0], logdet[0], x[p], c, kappa0,
+                                            nu0, zeta, steps, z)  # fmt: skip
+        lb = math.log(atoms[1]) + _log_pred(n[1], mean[1], chol[1], logdet[1], x[p], c, kappa0,
+                                            nu0, zeta, steps, z)  # fmt: skip
         top = max(la, lb)
         log_norm = top + math.log(math.exp(la - top) + math.exp(lb - top))
         if fixed_side.size:
@@ -286,7 +309,9 @@ def _allocate(x, i, j, others, fixed_side, uniforms, kappa0, nu0, mu0, chol0, lo
         else:
             side[t] = uniforms[t] < math.exp(la - log_norm)
         log_q += (la if side[t] else lb) - log_norm
-        _add(n, mean, chol, logdet, 0 if side[t] else 1, x[p], kappa0, zeta, work)
+        s = 0 if side[t] else 1
+        _add(n, mean, chol, logdet, s, x[p], c, kappa0, zeta, work)
+        atoms[s] += 1.0
     return side, log_q, n, mean, chol, logdet
 
 
@@ -342,7 +367,7 @@ class Component:
     chol = property(lambda self: self._chol[0])
     logdet = property(lambda self: float(self._logdet[0]))
 
-    def add(self, x: Array) -> None:
+    def add(self, x: Array, repeats: int = 1) -> None:
         _add(
             self._n,
             self._mean,
@@ -350,28 +375,32 @@ class Component:
             self._logdet,
             0,
             np.asarray(x, np.float64),
+            repeats,
             self.prior.kappa0,
             self.zeta,
             np.empty(self.prior.dim),
         )
 
-    def remove(self, x: Array) -> None:
-        if self.n == 0:
-            raise ValueError("component is empty")
+    def remove(self, x: Array, repeats: int = 1) -> None:
+        if self.n < repeats:
+            raise ValueError("component holds fewer points")
         kappa0, mu0, chol0, logdet0 = self.prior.kernel_args()
         if not _remove(self._n, self._mean, self._chol, self._logdet, 0, np.asarray(x, np.float64),
-                       kappa0, mu0, chol0, logdet0, self.zeta,
+                       repeats, kappa0, mu0, chol0, logdet0, self.zeta,
                        np.empty(self.prior.dim)):  # fmt: skip
             raise np.linalg.LinAlgError("downdate lost positive definiteness")
 
-    def log_predictive(self, x: Array) -> Array:
-        """log posterior predictive of the rows of `x` (Student-t at zeta = 1)."""
+    def log_predictive(self, x: Array, repeats: NDArray[np.int64] | None = None) -> Array:
+        """log posterior predictive of the rows of `x` (Student-t at zeta = 1), or of
+        each row repeated as often as `repeats` says."""
         rows = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        reps = np.ones(rows.shape[0], np.int64) if repeats is None else np.asarray(repeats)
         p = self.prior
-        steps = _steps_for(p, self.zeta, self.n)
+        steps = _steps_for(p, self.zeta, self.n + int(reps.max()), repeats=bool(reps.max() > 1))
         z = np.empty(rows.shape[1])
-        return np.array([_log_pred(self.n, self.mean, self.chol, self.logdet, r, p.kappa0, p.nu0,
-                                   self.zeta, steps, z) for r in rows])  # fmt: skip
+        return np.array([_log_pred(self.n, self.mean, self.chol, self.logdet, r, int(c),
+                                   p.kappa0, p.nu0, self.zeta, steps, z)
+                         for r, c in zip(rows, reps, strict=True)])  # fmt: skip
 
     def log_marginal(self) -> float:
         return _log_marginal_stats(self.n, self.logdet, self.prior, zeta=self.zeta)
@@ -382,9 +411,12 @@ class Component:
         return (self.chol @ self.chol.T) / max(dof, 1e-9)
 
 
-def _steps_for(prior: NormalWishart, zeta: float, n_max: int) -> Array:
-    """gamma_steps up to n_max, or an empty table where the Student-t needs none."""
-    return gamma_steps(prior.dim, prior.nu0, zeta, n_max) if zeta != 1.0 else np.zeros(0)
+def _steps_for(prior: NormalWishart, zeta: float, n_max: int, *, repeats: bool = False) -> Array:
+    """gamma_steps up to n_max, or an empty table where the Student-t needs none
+    (zeta = 1 and no point repeated)."""
+    if zeta == 1.0 and not repeats:
+        return np.zeros(0)
+    return gamma_steps(prior.dim, prior.nu0, zeta, n_max)
 
 
 def _multigamma_ratio(nu: float, nu0: float, d: int) -> float:
@@ -406,16 +438,22 @@ def _log_marginal_stats(n: int, logdet_n: float, prior: NormalWishart, *,
     )  # fmt: skip
 
 
-def _stats_from_points(points: Array, prior: NormalWishart, *,
-                       zeta: float = 1.0) -> tuple[int, Array, Array]:  # fmt: skip
+def _stats_from_points(points: Array, prior: NormalWishart, *, zeta: float = 1.0,
+                       repeats: NDArray[np.int64] | None = None,
+                       ) -> tuple[int, Array, Array]:  # fmt: skip
     """(n, posterior mean, Cholesky factor of psi_n) computed afresh from the points,
-    each weighing zeta."""
-    n = points.shape[0]
+    each weighing zeta (each row `repeats` times: n counts the repeats)."""
+    if repeats is None:
+        n = points.shape[0]
+        sums, products = points.sum(axis=0), points.T @ points
+    else:
+        n = int(repeats.sum())
+        sums, products = repeats @ points, (points.T * repeats) @ points
     kappa = prior.kappa0 + zeta * n
-    mean = (prior.kappa0 * prior.mu0 + zeta * points.sum(axis=0)) / kappa
+    mean = (prior.kappa0 * prior.mu0 + zeta * sums) / kappa
     psi = (
         prior.psi0
-        + zeta * (points.T @ points)
+        + zeta * products
         + prior.kappa0 * np.outer(prior.mu0, prior.mu0)
         - kappa * np.outer(mean, mean)
     )
@@ -503,17 +541,25 @@ def scale_log_density(log_s: float, scatters: list[tuple[float, Array]], base: A
 
 
 def component_scatters(x: Array, labels: NDArray[np.int64], prior: NormalWishart, *,
-                       zeta: float = 1.0) -> list[tuple[float, Array]]:  # fmt: skip
+                       zeta: float = 1.0, repeats: NDArray[np.int64] | None = None,
+                       ) -> list[tuple[float, Array]]:  # fmt: skip
     """Each component's (weight, psi_n - psi0): its scatter plus the pull of its mean to
-    mu0, each point weighing zeta."""
+    mu0, each point weighing zeta (each row `repeats` times)."""
     out = []
     for k in np.unique(labels):
-        pts = x[labels == k]
-        weight = zeta * pts.shape[0]
-        centred = pts - pts.mean(axis=0)
-        dm = pts.mean(axis=0) - prior.mu0
+        own = labels == k
+        pts = x[own]
+        if repeats is None:
+            c, mean = np.ones(pts.shape[0]), pts.mean(axis=0)
+        else:
+            c = np.asarray(repeats[own], np.float64)
+            mean = c @ pts / c.sum()
+        weight = zeta * c.sum()
+        centred = pts - mean
+        dm = mean - prior.mu0
         shift = prior.kappa0 * weight / (prior.kappa0 + weight) * np.outer(dm, dm)
-        out.append((weight, zeta * (centred.T @ centred) + shift))
+        scatter = centred.T @ centred if repeats is None else (centred.T * c) @ centred
+        out.append((weight, zeta * scatter + shift))
     return out
 
 
@@ -528,6 +574,22 @@ def sample_log_scale(log_s: float, scatters: list[tuple[float, Array]], base: Ar
         if math.log(rng.random()) < value - current:
             log_s, current = proposal, value
     return log_s
+
+
+def _distinct(points: Array, *, grouped: bool
+              ) -> tuple[Array, NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
+    """(distinct rows in order of first appearance, how often each occurs, each point's
+    row); with `grouped` False every point is a row of its own."""
+    if not grouped:
+        n = points.shape[0]
+        return points, np.ones(n, np.int64), np.arange(n)
+    _, first, inverse, counts = np.unique(points, axis=0, return_index=True,
+                                          return_inverse=True, return_counts=True)  # fmt: skip
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return (np.ascontiguousarray(points[first[order]]), counts[order].astype(np.int64),
+            rank[inverse.ravel()].astype(np.int64))  # fmt: skip
 
 
 class DPGMM:
@@ -548,6 +610,11 @@ class DPGMM:
         to (a coarsened posterior, Miller and Dunson 2019): each point weighs zeta
         in its component's statistics while the CRP still counts it once, so
         fewer, broader components pay. 1 is the plain posterior.
+    group_repeats : points that repeat (trip ends on one link) move together: the
+        chain runs over the distinct points, each weighing zeta times its repeats in
+        the likelihood and once in the CRP, so that sampling more of the same points
+        leaves the partition prior counting what is distinct. False: each point on
+        its own (the paper's).
     """
 
     def __init__(
@@ -556,11 +623,12 @@ class DPGMM:
         n_sweeps: int = 30, split_merge: int = 150, init: str = "kmeans", n_init_clusters: int = 60,
         random_state: int | None = None, sample_alpha: bool = False,
         alpha_prior: tuple[float, float] = (1.0, 1.0), sample_scale: bool = False,
-        likelihood_power: float = 1.0,
+        likelihood_power: float = 1.0, group_repeats: bool = False,
     ) -> None:  # fmt: skip
         if not 0.0 < likelihood_power <= 1.0:
             raise ValueError(f"likelihood_power must be in (0, 1], got {likelihood_power}")
         self.likelihood_power = float(likelihood_power)
+        self.group_repeats = group_repeats
         self.alpha = alpha
         self.sample_alpha = sample_alpha
         self.alpha_prior = alpha_prior
@@ -585,16 +653,20 @@ class DPGMM:
         with threadpool_limits(limits=1, user_api="blas"):
             return self._fit(x, progress=progress)
 
-    def _fit(self, x: Array, *, progress: bool) -> DPGMM:
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        self._check(x)
+    def _fit(self, points: Array, *, progress: bool) -> DPGMM:
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        self._check(points)
         rng = np.random.default_rng(self.random_state)
-        prior = default_prior(x, kappa0=self.kappa0, nu0=self.nu0, mu0=self.mu0, psi0=self.psi0,
-                              cov_shrink=self.cov_shrink)  # fmt: skip
+        # The prior is the points' (repeats and all), whether or not they move together.
+        prior = default_prior(points, kappa0=self.kappa0, nu0=self.nu0, mu0=self.mu0,
+                              psi0=self.psi0, cov_shrink=self.cov_shrink)  # fmt: skip
         self.prior_ = prior
+        x, mult, point_atom = _distinct(points, grouped=self.group_repeats)
         slots = min(MAX_COMPONENTS, x.shape[0])
         self._x = x
+        self._mult = mult
         self._n = np.zeros(slots, dtype=np.int64)
+        self._atoms = np.zeros(slots, dtype=np.int64)
         self._mean = np.tile(prior.mu0, (slots, 1))
         self._chol = np.tile(prior.chol0, (slots, 1, 1))
         self._logdet = np.full(slots, prior.logdet0)
@@ -603,17 +675,21 @@ class DPGMM:
         for k in np.unique(self._labels):
             self._set(k, np.flatnonzero(self._labels == k))
         zeta = self.likelihood_power
-        self._steps = _steps_for(prior, zeta, x.shape[0])  # nu0 stays, whatever psi0 does
-        prior_pred = Component(prior, zeta=zeta).log_predictive(x)
+        # nu0 stays, whatever psi0 does
+        self._steps = _steps_for(prior, zeta, points.shape[0], repeats=bool(mult.max() > 1))
+        prior_pred = self._prior_predictive()
         self.alpha_ = float(self.alpha)
         # psi0 = s * base; s is 1 / cov_shrink unless psi0 was given.
         base = prior.psi0 * self.cov_shrink
         log_s = -math.log(self.cov_shrink)
         self.trace_: list[dict[str, float]] = []
+        # Each sweep's labels (of the distinct points, as slot numbers), for the posterior.
+        self.label_trace_ = np.zeros((self.n_sweeps, x.shape[0]), dtype=np.int32)
         self.split_merge_accepted_ = 0
         self._sweeps(x, base, log_s, prior_pred, rng=rng, progress=progress)
         self._compact()
-        self.labels_ = self._labels.copy()
+        self.labels_ = self._labels[point_atom]
+        self.label_trace_ = self.label_trace_[:, point_atom]
         self.n_clusters_ = int(self._active.sum())
         self.counts_ = self._n[: self.n_clusters_].copy()
         self.weights_ = self.counts_ / self.counts_.sum()
@@ -633,8 +709,8 @@ class DPGMM:
         for sweep in tqdm(range(self.n_sweeps), desc="DPGMM sweeps", disable=not progress):
             kappa0, mu0, chol0, logdet0 = self.prior_.kernel_args()
             ok = _gibbs_sweep(
-                x, self._labels, rng.permutation(x.shape[0]), rng.random(x.shape[0]), self._n,
-                self._mean, self._chol, self._logdet, self._active, kappa0,
+                x, self._mult, self._labels, rng.permutation(x.shape[0]), rng.random(x.shape[0]),
+                self._n, self._atoms, self._mean, self._chol, self._logdet, self._active, kappa0,
                 float(self.prior_.nu0), mu0, chol0, logdet0, math.log(self.alpha_), prior_pred,
                 zeta, self._steps,
             )  # fmt: skip
@@ -648,15 +724,18 @@ class DPGMM:
                 shape, rate = self.alpha_prior
                 self.alpha_ = escobar_west_alpha(self.alpha_, k_now, x.shape[0], shape=shape,
                                                  rate=rate, rng=rng)  # fmt: skip
+                # (x holds the distinct points: the CRP's count.)
                 row["alpha"] = self.alpha_
             if self.sample_scale:
-                scatters = component_scatters(x, self._labels, self.prior_, zeta=zeta)
+                scatters = component_scatters(x, self._labels, self.prior_, zeta=zeta,
+                                              repeats=self._repeats())  # fmt: skip
                 log_s = sample_log_scale(log_s, scatters, base, float(self.prior_.nu0), rng=rng)
                 self._rescale(math.exp(log_s) * base)
-                prior_pred = Component(self.prior_, zeta=zeta).log_predictive(x)
+                prior_pred = self._prior_predictive()
                 row["cov_shrink"] = math.exp(-log_s)
             row["log_joint"] = self.log_joint()
             self.trace_.append(row)
+            self.label_trace_[sweep] = self._labels
 
     @staticmethod
     def _check(x: Array) -> None:
@@ -671,6 +750,15 @@ class DPGMM:
         if np.allclose(x, x[0]):
             raise ValueError("all points are identical: there is nothing to cluster")
 
+    def _repeats(self) -> NDArray[np.int64] | None:
+        """How often each of the chain's points repeats, or None if none does."""
+        return self._mult if self._mult.max() > 1 else None
+
+    def _prior_predictive(self) -> Array:
+        """Each of the chain's points' (and its repeats') predictive under the prior."""
+        return Component(self.prior_, zeta=self.likelihood_power).log_predictive(
+            self._x, self._repeats())
+
     def _initial_labels(self, x: Array, rng: np.random.Generator) -> NDArray[np.int64]:
         if self.init == "single":
             return np.zeros(x.shape[0], dtype=np.int64)
@@ -679,22 +767,25 @@ class DPGMM:
         from sklearn.cluster import KMeans
 
         k = min(self.n_init_clusters, x.shape[0], self._n.size)
-        labels = KMeans(k, n_init=1, random_state=int(rng.integers(2**31))).fit_predict(x)
+        labels = KMeans(k, n_init=1, random_state=int(rng.integers(2**31))).fit_predict(
+            x, sample_weight=self._repeats())
         return np.unique(labels, return_inverse=True)[1].astype(np.int64)
 
     def _set(self, k: int, members: NDArray[np.int64]) -> None:
         """Slot k holds exactly `members` (statistics recomputed from the points)."""
         if members.size == 0:
-            self._n[k], self._active[k] = 0, False
+            self._n[k], self._atoms[k], self._active[k] = 0, 0, False
             self._mean[k], self._chol[k], self._logdet[k] = (
                 self.prior_.mu0,
                 self.prior_.chol0,
                 self.prior_.logdet0,
             )
             return
-        n, mean, chol = _stats_from_points(self._x[members], self.prior_,
-                                           zeta=self.likelihood_power)  # fmt: skip
-        self._n[k], self._mean[k], self._chol[k] = n, mean, chol
+        reps = self._repeats()
+        n, mean, chol = _stats_from_points(
+            self._x[members], self.prior_, zeta=self.likelihood_power,
+            repeats=None if reps is None else reps[members])  # fmt: skip
+        self._n[k], self._atoms[k], self._mean[k], self._chol[k] = n, members.size, mean, chol
         self._logdet[k] = _logdet(chol)
         self._active[k] = True
         self._labels[members] = k
@@ -717,7 +808,7 @@ class DPGMM:
         remap = np.full(self._n.size, -1, dtype=np.int64)
         remap[order] = np.arange(order.size)
         self._labels = remap[self._labels]
-        for name in ("_n", "_mean", "_chol", "_logdet"):
+        for name in ("_n", "_atoms", "_mean", "_chol", "_logdet"):
             arr = getattr(self, name)
             arr[: order.size] = arr[order].copy()
         self._active[:] = False
@@ -745,7 +836,8 @@ class DPGMM:
         kappa0, mu0, chol0, logdet0 = prior.kernel_args()
         zeta = self.likelihood_power
         side, log_q, n2, mean2, chol2, logdet2 = _allocate(
-            x, i, j, others, fixed, rng.random(others.size), kappa0, float(prior.nu0), mu0,
+            x, self._mult, i, j, others, fixed, rng.random(others.size), kappa0,
+            float(prior.nu0), mu0,
             chol0, logdet0, zeta, self._steps,
         )  # fmt: skip
         with_i = np.concatenate([[i], others[side]])
@@ -782,9 +874,10 @@ class DPGMM:
 
     # ------------------------------------------------------------ results
     def log_joint(self) -> float:
-        """log p(labels) under the CRP plus the components' log marginal likelihoods."""
+        """log p(labels) under the CRP (over the chain's distinct points) plus the
+        components' log marginal likelihoods."""
         ks = np.flatnonzero(self._active)
-        counts = self._n[ks].astype(np.float64)
+        counts = self._atoms[ks].astype(np.float64)
         crp = (
             ks.size * math.log(self.alpha_)
             + gammaln(counts).sum()

@@ -188,6 +188,7 @@ def run_partition(
             "cov_shrink": part.cov_shrink, "min_region_points": part.min_region_points,
             "coarsening": part.coarsening, "likelihood_power": model.likelihood_power,
             "learn_hyper": part.learn_hyper, "link_rule": part.link_rule, "centre": part.centre,
+            "repeats": part.repeats,
             "posterior_k": posterior_k(model.trace_),
             "chains": chain_reports,
             "split_merge_accepted": model.split_merge_accepted_,
@@ -298,6 +299,7 @@ def _fit_dpgmm(part: Any, points: NDArray[np.float64], *, seed: int | None = Non
         split_merge=part.split_merge, random_state=part.seed if seed is None else seed,
         sample_alpha=part.learn_hyper,
         sample_scale=part.learn_hyper, likelihood_power=zeta, init=part.init,
+        group_repeats=part.repeats == "together",
     ).fit(points)  # fmt: skip
 
 
