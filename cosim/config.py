@@ -155,7 +155,7 @@ class PartitionConfig:
     # average, by free-flow travel time).
     centre: str = "medoid"
     # Trip ends on one link: "apart", each a point of the chain on its own, as the
-    # paper's (K then falls as `points` grows: 25, 22 and 13 regions at 4,000, 8,000 and
+    # paper's (K then falls as `points` grows: 26, 22 and 13 regions at 4,000, 8,000 and
     # 16,000); "together", they move as one point, which the partition prior counts
     # once, so the components hold still as `points` grows (docs/partition.md).
     repeats: str = "apart"

@@ -414,3 +414,26 @@ def test_the_chain_samples_the_exact_posterior_over_partitions(zeta: float, grou
                        minlength=len(parts)) / (model.n_sweeps - 500)  # fmt: skip
     # 6,000 sweeps come within about 0.03 in total variation.
     assert 0.5 * np.abs(freq - exact).sum() < 0.07
+
+
+@pytest.mark.parametrize("init", ["single", "kmeans"])
+def test_grouped_repeats_share_their_component(init: str) -> None:
+    """With group_repeats, every copy of a point has its copies' label, the counts are
+    of points (repeats and all), and well-separated groups are still found."""
+    rng = np.random.default_rng(11)
+    centres = np.array([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0], [0.0, 9.0, 0.0]])
+    distinct = np.vstack([c + rng.normal(size=(30, 3)) for c in centres])
+    truth = np.repeat(np.arange(3), 30)
+    reps = rng.integers(1, 6, size=distinct.shape[0])
+    x = np.repeat(distinct, reps, axis=0)
+    order = rng.permutation(x.shape[0])  # repeats need not be next to each other
+    x, truth_x, row = x[order], np.repeat(truth, reps)[order], np.repeat(np.arange(90), reps)[order]
+    # A point's copies make a tight cluster of their own worth more likelihood than the
+    # prior's price (at power 1 this chain ends with 26 components): tempered to 0.25.
+    model = DPGMM(n_sweeps=15, split_merge=10, init=init, n_init_clusters=8, random_state=2,
+                  likelihood_power=0.25, group_repeats=True).fit(x)  # fmt: skip
+    for r in range(90):
+        assert np.unique(model.labels_[row == r]).size == 1
+    assert model.counts_.sum() == x.shape[0]
+    assert model.label_trace_.shape == (15, x.shape[0])
+    assert adjusted_rand_score(truth_x, model.labels_) > 0.8  # 0.93-1.0 in these chains
