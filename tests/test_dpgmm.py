@@ -429,7 +429,8 @@ def test_grouped_repeats_share_their_component(init: str) -> None:
     order = rng.permutation(x.shape[0])  # repeats need not be next to each other
     x, truth_x, row = x[order], np.repeat(truth, reps)[order], np.repeat(np.arange(90), reps)[order]
     # A point's copies make a tight cluster of their own worth more likelihood than the
-    # prior's price (at power 1 this chain ends with 26 components): tempered to 0.25.
+    # prior's price (at power 1 a chain on these points, unshuffled, ended with 26
+    # components): tempered to 0.25.
     model = DPGMM(n_sweeps=15, split_merge=10, init=init, n_init_clusters=8, random_state=2,
                   likelihood_power=0.25, group_repeats=True).fit(x)  # fmt: skip
     for r in range(90):
