@@ -665,6 +665,8 @@ class DPGMM:
         slots = min(MAX_COMPONENTS, x.shape[0])
         self._x = x
         self._mult = mult
+        # How often each of the chain's points repeats, or None if none does.
+        self._repeats = mult if mult.max() > 1 else None
         self._n = np.zeros(slots, dtype=np.int64)
         self._atoms = np.zeros(slots, dtype=np.int64)
         self._mean = np.tile(prior.mu0, (slots, 1))
@@ -676,7 +678,7 @@ class DPGMM:
             self._set(k, np.flatnonzero(self._labels == k))
         zeta = self.likelihood_power
         # nu0 stays, whatever psi0 does
-        self._steps = _steps_for(prior, zeta, points.shape[0], repeats=bool(mult.max() > 1))
+        self._steps = _steps_for(prior, zeta, points.shape[0], repeats=self._repeats is not None)
         prior_pred = self._prior_predictive()
         self.alpha_ = float(self.alpha)
         # psi0 = s * base; s is 1 / cov_shrink unless psi0 was given.
@@ -722,13 +724,13 @@ class DPGMM:
             row: dict[str, float] = {"sweep": sweep, "K": k_now}
             if self.sample_alpha:
                 shape, rate = self.alpha_prior
+                # x holds the distinct points: what the CRP counts.
                 self.alpha_ = escobar_west_alpha(self.alpha_, k_now, x.shape[0], shape=shape,
                                                  rate=rate, rng=rng)  # fmt: skip
-                # (x holds the distinct points: the CRP's count.)
                 row["alpha"] = self.alpha_
             if self.sample_scale:
                 scatters = component_scatters(x, self._labels, self.prior_, zeta=zeta,
-                                              repeats=self._repeats())  # fmt: skip
+                                              repeats=self._repeats)  # fmt: skip
                 log_s = sample_log_scale(log_s, scatters, base, float(self.prior_.nu0), rng=rng)
                 self._rescale(math.exp(log_s) * base)
                 prior_pred = self._prior_predictive()
@@ -750,14 +752,10 @@ class DPGMM:
         if np.allclose(x, x[0]):
             raise ValueError("all points are identical: there is nothing to cluster")
 
-    def _repeats(self) -> NDArray[np.int64] | None:
-        """How often each of the chain's points repeats, or None if none does."""
-        return self._mult if self._mult.max() > 1 else None
-
     def _prior_predictive(self) -> Array:
         """Each of the chain's points' (and its repeats') predictive under the prior."""
         return Component(self.prior_, zeta=self.likelihood_power).log_predictive(
-            self._x, self._repeats())
+            self._x, self._repeats)
 
     def _initial_labels(self, x: Array, rng: np.random.Generator) -> NDArray[np.int64]:
         if self.init == "single":
@@ -768,7 +766,7 @@ class DPGMM:
 
         k = min(self.n_init_clusters, x.shape[0], self._n.size)
         labels = KMeans(k, n_init=1, random_state=int(rng.integers(2**31))).fit_predict(
-            x, sample_weight=self._repeats())
+            x, sample_weight=self._repeats)
         return np.unique(labels, return_inverse=True)[1].astype(np.int64)
 
     def _set(self, k: int, members: NDArray[np.int64]) -> None:
@@ -781,7 +779,7 @@ class DPGMM:
                 self.prior_.logdet0,
             )
             return
-        reps = self._repeats()
+        reps = self._repeats
         n, mean, chol = _stats_from_points(
             self._x[members], self.prior_, zeta=self.likelihood_power,
             repeats=None if reps is None else reps[members])  # fmt: skip
