@@ -159,6 +159,11 @@ class PartitionConfig:
     # 16,000); "together", they move as one point, which the partition prior counts
     # once, so the components hold still as `points` grows (docs/partition.md).
     repeats: str = "apart"
+    # A component whose trip ends spread wider than the whole sample (its covariance's
+    # determinant at least the sample's) holds the diffuse trip ends and describes no
+    # place: "drop" makes no region of it, its links going to the other regions by the
+    # link rule; "keep" makes it a region, as before this key (docs/partition.md).
+    background: str = "drop"
 
 
 @dataclass(frozen=True)
@@ -238,7 +243,7 @@ _UNHASHED_WHEN: dict[tuple[str, str], Any] = {
     ("partition", "coarsening"): "none", ("partition", "learn_hyper"): False,
     ("partition", "link_rule"): "predictive", ("partition", "init"): "kmeans",
     ("partition", "centre"): "mean", ("partition", "split_merge"): 150,
-    ("partition", "repeats"): "apart",
+    ("partition", "repeats"): "apart", ("partition", "background"): "keep",
 }
 
 
@@ -283,6 +288,7 @@ _CHOICES = {
     ("partition", "init"): ("kmeans", "single"),
     ("partition", "centre"): ("mean", "medoid"),
     ("partition", "repeats"): ("together", "apart"),
+    ("partition", "background"): ("drop", "keep"),
 }
 _POSITIVE = {
     ("demand", "trips_per_hour"), ("demand", "snap_max_m"), ("traffic", "speed_sample_s"),

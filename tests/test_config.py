@@ -58,7 +58,7 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
     earlier = ["partition.coarsening=none", "partition.learn_hyper=false",
                          "partition.link_rule=predictive", "partition.init=kmeans",
                          "partition.centre=mean", "partition.split_merge=150",
-                         "traffic.sumo_weights=adapted"]  # fmt: skip
+                         "partition.background=keep", "traffic.sumo_weights=adapted"]  # fmt: skip
     for run_id, sets in committed.items():
         sets = [*sets, *earlier]
         assert load_config(None, sets).run_id() == run_id
@@ -70,6 +70,8 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
         assert free_flow.run_id() != run_id
         fewer = load_config(None, [*sets, "partition.split_merge=50"])
         assert fewer.run_id() != run_id
+        dropped = load_config(None, [*sets, "partition.background=drop"])
+        assert dropped.run_id() != run_id
 
 
 @pytest.mark.parametrize(

@@ -48,7 +48,7 @@ def _setup(net: str, overrides: list[str]) -> tuple[Any, Any, Any]:
 
 def _ours(net: str, overrides: list[str], queue: mp.Queue) -> None:
     from cosim.partition.mds import MDS, mape, symmetrize
-    from cosim.partition.pipeline import _fit_dpgmm
+    from cosim.partition.pipeline import _fit_dpgmm, region_components
 
     config, oracle, points = _setup(net, overrides)
     part = config.partition
@@ -66,8 +66,9 @@ def _ours(net: str, overrides: list[str], queue: mp.Queue) -> None:
         "seconds": seconds, "peak_rss_mb": peak_rss_mb(),
         "mape": mape(distances, mds.embedding_)[0], "dims": part.dims,
         "likelihood_power": model.likelihood_power,
-        # K as `cosim partition` counts regions: components with enough trip ends.
-        "k": int((model.counts_ >= part.min_region_points).sum()),
+        # K as `cosim partition` counts regions: components with enough trip ends, less
+        # a broad one (before a region may still lose its links to the link rule).
+        "k": int(region_components(model, mds.embedding_[points], part).sum()),
         "components": model.n_clusters_,
         "fitted_points": mds.embedding_[points],
     })  # fmt: skip

@@ -188,7 +188,12 @@ def run_partition(
             "cov_shrink": part.cov_shrink, "min_region_points": part.min_region_points,
             "coarsening": part.coarsening, "likelihood_power": model.likelihood_power,
             "learn_hyper": part.learn_hyper, "link_rule": part.link_rule, "centre": part.centre,
-            "repeats": part.repeats,
+            "repeats": part.repeats, "background": part.background,
+            # Components of at least min_region_points trip ends that made no region,
+            # being broader than the whole sample.
+            "background_components": int(np.count_nonzero(
+                (model.counts_ >= part.min_region_points)
+                & ~region_components(model, embedding[point_links], part))),
             "posterior_k": posterior_k(model.trace_),
             "chains": chain_reports,
             "split_merge_accepted": model.split_merge_accepted_,
@@ -364,12 +369,8 @@ def _regions(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """Every link's region (0..K-1), the components that became regions, and each
     region's centre link (`point_links`: the trip ends' links, for the medoid)."""
-    # A component holding a handful of outlying trip ends would claim links as a region of
-    # its own and count towards K; such components take no part in the region assignment.
     log_pred = model.log_predictive(embedding)
-    big = model.counts_ >= part.min_region_points
-    if not big.any():
-        big = model.counts_ == model.counts_.max()
+    big = region_components(model, embedding[point_links], part)
     link_region = np.argmax(np.where(big, log_pred, -np.inf), axis=1)
     used = np.unique(link_region)
     link_region = np.searchsorted(used, link_region)  # regions without links are dropped
@@ -379,6 +380,38 @@ def _regions(
     link_region, centres = construct_regions(travel, point_links, link_region, centres,
                                              centre=part.centre, link_rule=part.link_rule)
     return link_region, used, centres
+
+
+def region_components(model: DPGMM, points: NDArray[np.float64], part: Any) -> NDArray[np.bool_]:
+    """Which components become regions: those of at least `partition.min_region_points`
+    trip ends, less the broad ones (`broad_components`) where `partition.background` is
+    "drop" and some other component is left; at least the largest one."""
+    # A component holding a handful of outlying trip ends would claim links as a region of
+    # its own and count towards K; such components take no part in the region assignment.
+    big = model.counts_ >= part.min_region_points
+    if part.background == "drop":
+        placed = big & ~broad_components(points, model.labels_, model.n_clusters_)
+        big = placed if placed.any() else big
+    if not big.any():
+        big = model.counts_ == model.counts_.max()
+    return big
+
+
+def broad_components(points: NDArray[np.float64], labels: NDArray[np.int64],
+                     n_components: int) -> NDArray[np.bool_]:  # fmt: skip
+    """Components whose points spread wider than all the points together: the
+    determinant of their sample covariance is at least that of the whole sample.
+    Such a component holds the diffuse trip ends, and its centre is nowhere in
+    particular (on the default network at partition.seed 0: 862 trip ends, 65% diffuse)."""
+    d = points.shape[1]
+    whole = np.linalg.slogdet(np.cov(points, rowvar=False))[1]
+    broad = np.zeros(n_components, dtype=bool)
+    for k in range(n_components):
+        members = points[labels == k]
+        if members.shape[0] > d:  # fewer points than d + 1 have a singular covariance
+            sign, logdet = np.linalg.slogdet(np.cov(members, rowvar=False))
+            broad[k] = sign > 0 and logdet >= whole
+    return broad
 
 
 def link_regions(
