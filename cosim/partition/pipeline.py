@@ -404,8 +404,11 @@ def broad_components(points: NDArray[np.float64], labels: NDArray[np.int64],
     Such a component holds the diffuse trip ends, and its centre is nowhere in
     particular (on the default network at partition.seed 0: 862 trip ends, 65% diffuse)."""
     d = points.shape[1]
-    whole = np.linalg.slogdet(np.cov(points, rowvar=False))[1]
     broad = np.zeros(n_components, dtype=bool)
+    whole_sign, whole = np.linalg.slogdet(np.cov(points, rowvar=False))
+    # In a subspace (or a determinant rounded below 0) no part can be wider than the whole.
+    if points.shape[0] <= d or whole_sign <= 0:
+        return broad
     for k in range(n_components):
         members = points[labels == k]
         if members.shape[0] > d:  # fewer points than d + 1 have a singular covariance
