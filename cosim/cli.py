@@ -133,12 +133,14 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
     posterior = dp.get("posterior_k", {})
     spread = (f"; components over the chain's second half: {min(map(int, posterior))}-"
               f"{max(map(int, posterior))}" if posterior else "")  # fmt: skip
+    left_out = dp.get("background_components", 0)
+    broad = f"; {left_out} broader than all trip ends, left out" if left_out else ""
     mds = summary["mds"]
     rows = [
         ("", "paper", "ours"),
         ("---", "---", "---"),
         (f"MDS MAPE at {mds['dims']} dims, p = {mds['p']:g}", "5%", f"{100 * mds['mape']:.2f}%"),
-        ("K (regions)", "30", f"{k} ({dp['components']} components{spread})"),
+        ("K (regions)", "30", f"{k} ({dp['components']} components{spread}{broad})"),
         ("mean travel time to centre vs k-means at the same K", "more than 10% lower",
          versus("mean_tt_to_center_s", kmeans)),
         ("the same vs EM-GMM in the MDS space", "-", versus("mean_tt_to_center_s", em)),

@@ -97,6 +97,11 @@ def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path)
 
     table = _paper_table(result.summary)
     assert len(table) == 10 and "given the same construction (centre medoid" in table[7]
+    # A broad component left out is said in the K row, and only then.
+    left_out = {**result.summary, "dpgmm": {**dp, "background_components": 2}}
+    k_rows = [next(r for r in _paper_table(s) if r.startswith("| K (regions)"))
+              for s in (result.summary, left_out)]  # fmt: skip
+    assert "left out" not in k_rows[0] and "2 broader than all trip ends, left out" in k_rows[1]
     # The values from before these keys existed are left out of the run id (so runs made
     # then keep their ids); today's defaults are not.
     earlier = load_config(None, ["partition.coarsening=none", "partition.learn_hyper=false",
