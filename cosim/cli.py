@@ -163,9 +163,10 @@ def _paper_table(summary: dict[str, Any]) -> list[str]:
             ("the same vs EM-GMM in MDS given the same construction", "-",
              versus("mean_tt_to_center_s", built.get(("gmm", "mds"), {}))),
         ]  # fmt: skip
+    ari = dp.get("ari_regions_vs_locations")
     rows += [
         ("ARI of the regions against the demand's locations", "-",
-         f"{dp['ari_regions_vs_locations']:.2f}"),
+         "- (fewer than two named locations)" if ari is None else f"{ari:.2f}"),
     ]  # fmt: skip
     return ["| " + " | ".join(cells) + " |" for cells in rows]
 

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from tests.conftest import run_cli
@@ -53,12 +54,23 @@ def test_partition_of_the_small_town(small_town: Path, tmp_path: Path) -> None:
     assert any(line.startswith("| components at the last sweep over 2 chains") for line in table)
     k_row = next(line for line in table if line.startswith("| K (regions)"))
     assert f"| {summary['dpgmm']['n_clusters']} (" in k_row
-    assert -1 <= summary["dpgmm"]["ari_regions_vs_locations"] <= 1
+    # The small town has no named locations, so there is nothing to score the regions on.
+    assert summary["dpgmm"]["ari_regions_vs_locations"] is None
+    assert table[-1] == ("| ARI of the regions against the demand's locations | - | "
+                         "- (fewer than two named locations) |")
+
+
+def test_the_ari_needs_two_locations_to_tell_apart() -> None:
+    from cosim.partition.pipeline import _ari
+
+    assert _ari(np.array(["a", "a", "a"]), np.array([0, 1, 2])) is None
+    assert _ari(np.array(["a", "a", "b", "b"]), np.array([5, 5, 3, 3])) == 1.0
+    # Every point alone: no pair that belongs together is kept, and the index is 0.
+    assert _ari(np.array(["a", "a", "b", "b"]), np.array([0, 1, 2, 3])) == 0.0
 
 
 def test_coarsened_learned_partition_with_the_travel_time_rule(small_town: Path) -> None:
     """partition.coarsening = ess, learn_hyper and link_rule = travel_time together."""
-    import numpy as np
 
     from cosim.config import load_config
     from cosim.partition.pipeline import _trip_ends, run_partition

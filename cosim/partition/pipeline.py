@@ -167,8 +167,6 @@ def run_partition(
     bar.update()
     bar.close()
 
-    from sklearn.metrics import adjusted_rand_score
-
     located = labels_true != DIFFUSE
     summary = {
         "n_links": graph.n_links,
@@ -198,14 +196,12 @@ def run_partition(
             "chains": chain_reports,
             "split_merge_accepted": model.split_merge_accepted_,
             "trace": model.trace_,
-            # Agreement with the locations the trip ends were drawn from (diffuse ends left out).
-            "ari_vs_locations": float(
-                adjusted_rand_score(labels_true[located], model.labels_[located])
-            ),
+            # Agreement with the locations the trip ends were drawn from (diffuse ends left
+            # out; None without two named locations to tell apart).
+            "ari_vs_locations": _ari(labels_true[located], model.labels_[located]),
             # The same for the regions the trip ends' links fall in (the link rule's work).
-            "ari_regions_vs_locations": float(
-                adjusted_rand_score(labels_true[located], link_region[point_links][located])
-            ),
+            "ari_regions_vs_locations": _ari(labels_true[located],
+                                             link_region[point_links][located]),
         },
         "comparison": comparison,
         # The baselines at K under the DPGMM's centre and link rule (empty when those
@@ -274,6 +270,16 @@ def check_partition_input(config: Config, graph: LinkGraph, net_path: Path) -> N
         raise NetworkError(
             f"{net_path}: {graph.n_links} links are too few to partition (at least {least})"
         )
+
+
+def _ari(truth: NDArray[Any], labels: NDArray[Any]) -> float | None:
+    """Adjusted Rand index of `labels` against `truth`; None where `truth` holds fewer
+    than two locations (the index is then 1 or 0 whatever the labels, so it says nothing)."""
+    from sklearn.metrics import adjusted_rand_score
+
+    if np.unique(truth).size < 2:
+        return None
+    return float(adjusted_rand_score(truth, labels))
 
 
 def _distances(graph: LinkGraph, net_path: Path, net_key: str, cache: Path) -> NDArray[Any]:
