@@ -86,9 +86,11 @@ class TrafficConfig:
     # another of two equal routes. "CH" (contraction hierarchies) took the default run
     # from 70.7 s to 60.7 s on free-flow weights, but rebuilds itself whenever weights
     # change, so it needs "free_flow"; and with it SUMO aborted after a lane was closed
-    # during the run (tests/test_faults.py). "auto" is "astar" on free-flow weights
-    # (its distance bound is tightest there: dispatchTaxi took 35-45% less time than
-    # with "dijkstra", README "Scale") and "dijkstra", SUMO's default, on adapted ones.
+    # during the run (tests/test_faults.py). "CCH" (customizable contraction
+    # hierarchies) passes that test; on free-flow weights it took the default run from
+    # 57.4 s with "astar" (nearly all of `dispatchTaxi` in A*) to 40.3-42.5 s (README,
+    # "Scale"). "auto" is "CCH" on free-flow weights and "dijkstra", SUMO's default,
+    # on adapted ones.
     routing_algorithm: str = "auto"
 
 
@@ -211,7 +213,7 @@ class Config:
         if weights == "auto":
             weights = "adapted" if POLICIES[self.dispatch.policy].builtin else "free_flow"
         if algorithm == "auto":
-            algorithm = "astar" if weights == "free_flow" else "dijkstra"
+            algorithm = "CCH" if weights == "free_flow" else "dijkstra"
         return weights, algorithm
 
     def run_id(self) -> str:
@@ -281,7 +283,7 @@ _CHOICES = {
     ("demand", "profile"): ("evening_peak", "flat"),
     ("dispatch", "travel_times"): ("dynamic", "static", "predictive", "oracle"),
     ("dispatch", "policy"): tuple(POLICIES),
-    ("traffic", "routing_algorithm"): ("auto", "dijkstra", "astar", "CH"),
+    ("traffic", "routing_algorithm"): ("auto", "dijkstra", "astar", "CH", "CCH"),
     ("traffic", "sumo_weights"): ("auto", "adapted", "free_flow"),
     ("partition", "coarsening"): ("none", "ess"),
     ("partition", "link_rule"): ("predictive", "travel_time"),

@@ -85,7 +85,7 @@ def test_keys_added_later_keep_the_run_ids_of_earlier_results() -> None:
         ("demand.mod_share=1.5", "demand.mod_share must be between 0 and 1"),
         ("traffic.background_scale=-1", "must not be negative"),
         ("dispatch.travel_times=sometimes", "must be one of dynamic, static"),
-        ("traffic.routing_algorithm=bfs", "must be one of auto, dijkstra, astar, CH"),
+        ("traffic.routing_algorithm=bfs", "must be one of auto, dijkstra, astar, CH, CCH"),
         ("traffic.sumo_weights=live", "must be one of auto, adapted, free_flow"),
         ("demand.strict=yes", "must be true or false"),
         ("demand.seed=-1", "must not be negative"),
@@ -101,7 +101,7 @@ def test_bad_values(override: str, message: str) -> None:
 
 
 def test_sumo_routes_our_taxis_at_free_flow_and_its_own_dispatchers_as_before() -> None:
-    assert load_config(None, []).sumo_routing() == ("free_flow", "astar")
+    assert load_config(None, []).sumo_routing() == ("free_flow", "CCH")
     sumo = load_config(None, ["dispatch.policy=sumo:greedyShared"])
     assert sumo.sumo_routing() == ("adapted", "dijkstra")
     pinned = ["dispatch.policy=sumo:greedyShared", "traffic.sumo_weights=adapted",

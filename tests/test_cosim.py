@@ -108,9 +108,10 @@ def test_pickups_and_dropoffs_match_sumo(reactive_run: Path) -> None:
 
 def test_our_taxis_are_routed_by_sumo_on_free_flow_weights(reactive_run: Path) -> None:
     """traffic.sumo_weights and routing_algorithm "auto": SUMO's per-second averaging
-    of link speeds is off and A* routes (SUMO heads its outputs with its options)."""
+    of link speeds is off and customizable contraction hierarchies route (SUMO heads
+    its outputs with its options)."""
     head = (reactive_run / "sumo" / "tripinfo.xml").read_text()[:20000]
-    assert '<routing-algorithm value="astar"/>' in head
+    assert '<routing-algorithm value="CCH"/>' in head
     assert '<device.rerouting.adaptation-interval value="0"/>' in head
 
 
