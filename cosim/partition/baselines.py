@@ -7,9 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from sklearn.cluster import KMeans
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
 from cosim.partition.evaluate import centre_links
 
@@ -32,6 +29,12 @@ def fit_baseline(
     random_state: int = 0,
 ) -> Partition:
     """Fit `method` ("kmeans" or "gmm") with k clusters on `points`; regions for every link."""
+    # Imported here: scikit-learn takes most of a second to import, and the
+    # co-simulation reads a cached partition through this package without fitting.
+    from sklearn.cluster import KMeans
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.mixture import GaussianMixture
+
     if method == "kmeans":
         model = KMeans(k, n_init=4, random_state=random_state).fit(points)
         regions = model.predict(link_coords)
