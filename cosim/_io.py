@@ -90,6 +90,11 @@ def ensure_output_dir(path: str | os.PathLike[str]) -> Path:
     return out
 
 
+def cache_dir() -> Path:
+    """Where derived data is kept between runs (COSIM_CACHE_DIR, else ~/.cache/cosim)."""
+    return Path(os.environ.get("COSIM_CACHE_DIR", Path.home() / ".cache" / "cosim"))
+
+
 def file_digest(path: str | os.PathLike[str]) -> str:
     """SHA-256 of a file's bytes (read in chunks), for cache keys."""
     digest = hashlib.sha256()

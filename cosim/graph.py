@@ -15,10 +15,13 @@ Speeds are the posted limits unless a per-link speed array is supplied.
 
 from __future__ import annotations
 
+import contextlib
 import gzip
+import hashlib
 import os
+import pickle
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, cast
 
@@ -26,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from cosim._io import atomic_path, cache_dir, file_digest
 from cosim.errors import NetworkError
 
 FloatArray = NDArray[np.float64]
@@ -190,8 +194,38 @@ def meso_link_time_s(
 
 
 def load_link_graph(path: str | os.PathLike[str]) -> LinkGraph:
-    """Read a SUMO ``.net.xml`` (optionally gzipped) into a validated LinkGraph."""
+    """Read a SUMO ``.net.xml`` (optionally gzipped) into a validated LinkGraph.
+
+    The graph is kept in the cache, keyed by the file's bytes and this module's
+    code: parsing the default network took 0.54 s, and a run reads it
+    up to three times (the loop, its reference run's profile, the results).
+    """
     path = Path(path)
+    try:
+        cached = _cached_graph_path(path)
+    except OSError:
+        cached = None  # unreadable: the parse below says why
+    if cached is not None:
+        with contextlib.suppress(OSError, pickle.UnpicklingError, EOFError, AttributeError,
+                                 TypeError, ValueError):  # fmt: skip  # a stale or torn entry
+            with open(cached, "rb") as stream:
+                graph = pickle.load(stream)
+            if isinstance(graph, LinkGraph):
+                return replace(graph, source=str(path))
+    graph = _load_link_graph(path)
+    if cached is not None:
+        # A cache that cannot be written is no error.
+        with contextlib.suppress(OSError), atomic_path(cached) as tmp, open(tmp, "wb") as stream:
+            pickle.dump(graph, stream, protocol=pickle.HIGHEST_PROTOCOL)
+    return graph
+
+
+def _cached_graph_path(path: Path) -> Path:
+    code = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
+    return cache_dir() / "graphs" / f"{file_digest(path)[:24]}-{code}.pickle"
+
+
+def _load_link_graph(path: Path) -> LinkGraph:
     try:
         return _build(path, _parse_net(path))
     except FileNotFoundError as exc:

@@ -140,3 +140,58 @@ def test_from_arcs_validates() -> None:
         LinkGraph.from_arcs([(0, 5)], length_m=np.ones(2), speed_limit_mps=np.ones(2))
     with pytest.raises(NetworkError, match="non-positive length"):
         LinkGraph.from_arcs([(0, 1)], length_m=np.array([1.0, 0.0]), speed_limit_mps=np.ones(2))
+
+
+def _same_graph(a: LinkGraph, b: LinkGraph) -> None:
+    for name in ("link_ids", "road_type", "n_edges", "n_junctions", "conv_boundary",
+                 "orig_boundary", "proj_parameter", "net_offset", "index"):  # fmt: skip
+        assert getattr(a, name) == getattr(b, name), name
+    for name in ("length_m", "speed_limit_mps", "lanes", "indptr", "indices"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(a.shapes) == len(b.shapes)
+    assert all(np.array_equal(x, y) for x, y in zip(a.shapes, b.shapes, strict=True))
+
+
+def test_the_cached_graph_is_the_parsed_one_and_follows_the_file(
+    tmp_path: Path, small_town: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A second load comes from the cache, equal to a fresh parse of the file; a changed
+    file is parsed again, and a torn cache entry is parsed over."""
+    import gzip
+
+    import cosim.graph as graph_module
+
+    monkeypatch.setenv("COSIM_CACHE_DIR", str(tmp_path / "cache"))
+    with gzip.open(small_town / "network.net.xml.gz", "rt") as stream:
+        text = stream.read()
+    net = tmp_path / "town.net.xml"
+    net.write_text(text)
+    parses: list[Path] = []
+    parse = graph_module._load_link_graph
+
+    def counted(path: Path) -> LinkGraph:
+        parses.append(path)
+        return parse(path)
+
+    monkeypatch.setattr(graph_module, "_load_link_graph", counted)
+    first = load_link_graph(net)
+    again = load_link_graph(net)
+    assert len(parses) == 1
+    _same_graph(again, parse(net))
+    # The same bytes elsewhere come from the cache, named for where they are now.
+    moved = tmp_path / "elsewhere.net.xml"
+    moved.write_text(text)
+    assert load_link_graph(moved).source == str(moved) and len(parses) == 1
+    # A lane of the first link is faster: the file is parsed again, with the new speed.
+    lane = text.index('speed="', text.index(f'<edge id="{first.link_ids[0]}"'))
+    old = text[lane + 7 : text.index('"', lane + 7)]
+    net.write_text(text[:lane] + 'speed="40.00"' + text[text.index('"', lane + 7) + 1 :])
+    changed = load_link_graph(net)
+    assert len(parses) == 2
+    assert float(old) != 40 and changed.speed_limit_mps[0] == 40
+    assert 40 not in first.speed_limit_mps.tolist()
+    # A torn entry is parsed over.
+    for entry in (tmp_path / "cache" / "graphs").iterdir():
+        entry.write_bytes(b"\x80\x05torn")
+    _same_graph(load_link_graph(net), changed)
+    assert len(parses) == 3

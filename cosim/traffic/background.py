@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cosim import __version__
-from cosim._io import atomic_path, file_digest
+from cosim._io import atomic_path, cache_dir, file_digest
 from cosim.demand.synthetic import Trips
 from cosim.errors import ConfigError, NetworkError
 from cosim.graph import LinkGraph
@@ -37,11 +37,6 @@ ROUTER_OPTIONS = [
     "--departpos", "random_free",
     "--routing-algorithm", "CH",  # contraction hierarchies: 4x faster than dijkstra here
 ]  # fmt: skip
-
-
-def cache_dir() -> Path:
-    """Where routed background traffic is kept (COSIM_CACHE_DIR, else ~/.cache/cosim)."""
-    return Path(os.environ.get("COSIM_CACHE_DIR", Path.home() / ".cache" / "cosim"))
 
 
 def trips_xml(trips: Trips, graph: LinkGraph, *, prefix: str = "bg") -> str:
