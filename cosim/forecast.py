@@ -32,12 +32,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim._io import exclusive
+from cosim._io import cache_dir, exclusive
 from cosim.config import Config
 from cosim.errors import CosimError
 from cosim.graph import LinkGraph
 from cosim.ruler import LinkTimeProfile, realized_profile
-from cosim.traffic.background import cache_dir
 from cosim.traffic.traversals import TRAVERSALS_FILE, read_traversals
 
 LOOKAHEAD_S = 240.0  # how far the forecast reaches; one set of times is taken there

@@ -167,10 +167,9 @@ def test_more_chains_are_the_chains_their_seeds_make(small_town: Path) -> None:
 
 def _points(config: Any, net: Path, links: Any) -> Any:
     """The trip ends' MDS coordinates, as `run_partition` fits them (from its cache)."""
-    from cosim._io import file_digest
+    from cosim._io import cache_dir, file_digest
     from cosim.demand.build import load_network
     from cosim.partition.pipeline import _distances, _embedding
-    from cosim.traffic.background import cache_dir
 
     graph = load_network(net)
     key = file_digest(net)

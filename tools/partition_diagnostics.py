@@ -110,7 +110,7 @@ def main() -> int:
     from sklearn.metrics import adjusted_rand_score
     from sklearn.mixture import GaussianMixture
 
-    from cosim._io import atomic_path, ensure_output_dir, file_digest, write_text_atomic
+    from cosim._io import atomic_path, cache_dir, ensure_output_dir, file_digest, write_text_atomic
     from cosim.config import load_config
     from cosim.demand.build import load_network, network_file
     from cosim.demand.synthetic import DIFFUSE
@@ -120,7 +120,6 @@ def main() -> int:
     from cosim.partition.evaluate import centre_links, regions_by_travel_time, score_partition
     from cosim.partition.pipeline import _distances, _embedding, _regions, _trip_ends
     from cosim.paths import TravelTimeOracle
-    from cosim.traffic.background import cache_dir
 
     try:
         config = load_config(None, args.set)

@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from cosim._io import (
     atomic_path,
+    cache_dir,
     ensure_output_dir,
     file_digest,
     write_csv_atomic,
@@ -90,8 +91,6 @@ def run_partition(
     """
     if chains < 1:
         raise ConfigError(f"chains = {chains}: need at least one chain")
-    from cosim.traffic.background import cache_dir
-
     seconds: dict[str, float] = {}
     net_path = network or network_file(config)
     graph = load_network(net_path)
@@ -427,8 +426,6 @@ def link_regions(
     config: Config, net_path: Path, graph: LinkGraph, *, progress: bool = False
 ) -> NDArray[np.int64]:
     """The DPGMM regions of every link, as `cosim partition` makes them (cached)."""
-    from cosim.traffic.background import cache_dir
-
     cache = cache_dir() / "partition"
     net_key = file_digest(net_path)
     part = config.partition
