@@ -18,7 +18,9 @@ from tests.test_cosim import town_config
 
 
 def start_run(small_town: Path, out: Path) -> subprocess.Popen[str]:
-    config = town_config(small_town, **{"sim.duration_s": 1800})
+    # sim.seed 1: at seed 0 SUMO segfaults by itself at 17:22:00, 0.6 s after the third
+    # epoch on an idle machine, too soon for a test that acts on the live run then.
+    config = town_config(small_town, **{"sim.duration_s": 1800, "sim.seed": 1})
     path = out.with_suffix(".toml")
     from cosim.config import dumps
 
