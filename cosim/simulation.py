@@ -524,7 +524,7 @@ class EpochLoop:
                 reason = IN_PROGRESS
             if reason is not None or not res:
                 continue  # tried again next epoch
-            error = kernel.dispatch(tx.id, res)
+            error = self._dispatch(kernel, tx.id, res, t_s)
             if error is not None:
                 if ("dispatch_refused", tx.id, error) not in self._reported:
                     self._reported.add(("dispatch_refused", tx.id, error))
@@ -643,7 +643,7 @@ class EpochLoop:
                 skipped += 1
                 continue
             reservations = [kernel.reservation_of[p] for p in persons]
-            error = kernel.dispatch(vid, reservations)
+            error = self._dispatch(kernel, vid, reservations, t_s)
             if error is not None:
                 self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
                 continue
@@ -674,6 +674,15 @@ class EpochLoop:
             ))  # fmt: skip
         return skipped
 
+    def _dispatch(self, kernel: SumoKernel, vid: str, reservations: list[str],
+                  t_s: float) -> str | None:  # fmt: skip
+        """`kernel.dispatch`, then the taxi's stops on one meso segment joined (or SUMO
+        would not set down a customer there); None, or why SUMO refused the dispatch."""
+        error = kernel.dispatch(vid, reservations)
+        if error is None and (why := kernel.join_stops(vid)) is not None:
+            self.emit(Fault(t_s, "stops_unjoined", vehicle=vid, detail=why))
+        return error
+
     def _drive(self, kernel: SumoKernel, vid: str, route: list[str], reservations: list[str],
                t_s: float) -> bool | None:  # fmt: skip
         """Make the dispatched taxi drive the planner's route; whether it does. Should SUMO
@@ -685,7 +694,7 @@ class EpochLoop:
         if why is None:
             return True
         self.emit(Fault(t_s, "route_refused", vehicle=vid, detail=why))
-        error = kernel.dispatch(vid, reservations)  # SUMO's own route and stops again
+        error = self._dispatch(kernel, vid, reservations, t_s)  # SUMO's route and stops again
         if error is not None:
             self.emit(Fault(t_s, "dispatch_refused", vehicle=vid, detail=error))
             return None

@@ -222,6 +222,24 @@ def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: P
     assert summary["sim_time_s"] == 150 and summary["drain_simulated_s"] == 0
 
 
+def test_the_town_over_half_an_hour_loses_no_taxi_and_no_dropoff(
+    small_town: Path, tmp_path: Path
+) -> None:
+    """At seed 0 this run once lost taxi3 with a customer on board (a dropoff behind a
+    pickup on one meso segment) and SUMO then segfaulted at 17:22:00; with the stops
+    joined every customer is set down by the taxi that carried it."""
+    summary = run_supervised(town_config(small_town, **{"sim.duration_s": 1800}), tmp_path,
+                             progress=False).summary  # fmt: skip
+    assert summary["status"] == "complete"
+    assert not {"vehicle_lost", "customer_lost", "stop_dropped", "stops_unjoined"} & set(
+        summary["faults"]), summary["faults"]  # fmt: skip
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").open()]
+    carried = {e["request"]: e["vehicle"] for e in events if e["event"] == "pickup"}
+    dropped = {e["request"]: e["vehicle"] for e in events if e["event"] == "dropoff"}
+    assert dropped and dropped == carried  # everyone picked up was set down, by that taxi
+    assert len(sumo_rides(tmp_path)) == summary["requests_served"] == len(dropped)
+
+
 def test_the_drain_decides_every_request(small_town: Path, tmp_path: Path) -> None:
     """After the request window no request is added, and the run goes on only while one
     is open: every request ends served or rejected, or unfinished for the drain's limit."""

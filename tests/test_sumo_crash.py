@@ -171,3 +171,68 @@ def test_an_error_leaves_sumo_open_where_the_child_asks(grid3: Path, mode: str) 
         assert done.stdout.startswith("closed:"), done.stdout
     else:
         assert done.stdout.startswith("still open at 3.0"), done.stdout
+
+
+# p0 rides to the link where p1 waits: p1's pickup at the link's start and p0's dropoff
+# at its end fall on one meso segment (the links are 90 m).
+ONE_SEGMENT = r"""
+import sys
+import libsumo as ls
+from cosim.traffic.sumo import SumoKernel, taxi_options, taxi_type_xml
+
+net, add, mode = sys.argv[1:4]
+open(add, "w").write(taxi_type_xml(4))
+k = SumoKernel(net, [], extra_options=[*taxi_options("traci", period_s=30.0),
+                                       "--additional-files", add])
+k.start()
+k.add_taxi("taxi0", "A0A1")
+watch, riding = set(), {}
+k.advance(2, watch, riding)
+for p, o, d in (("p0", "A1A2", "A2B2"), ("p1", "A2B2", "B2C2")):
+    ls.person.add(p, o, pos=0.0, depart=3)
+    ls.person.appendDrivingStage(p, d, lines="taxi")
+    watch.add(p)
+k.advance(5, watch, riding)
+k.new_reservations()
+res = k.reservation_of
+assert k.dispatch("taxi0", [res["p0"], res["p1"], res["p0"], res["p1"]]) is None
+if mode == "joined":
+    assert k.join_stops("taxi0") is None
+for s in ls.vehicle.getStops("taxi0"):
+    print("stop", s.lane, s.startPos, s.endPos, s.actType.replace(" ", "_") or "-", flush=True)
+for e in k.advance(120, watch, riding):
+    print(e.kind, e.t_s, e.person, e.taxi, flush=True)
+print("fleet", *sorted(k.fleet), flush=True)
+k.close()
+"""
+
+
+@pytest.mark.parametrize("mode", ["sumo", "joined"])
+def test_a_dropoff_behind_a_pickup_on_one_segment(tmp_path: Path, mode: str) -> None:
+    """Meso sets down only customers whose stop is the first of its segment: SUMO's own
+    stops carry p0 past its link and the taxi leaves SUMO with it at its route's end.
+    With the two stops joined (`SumoKernel.join_stops`), p0 alights there and the taxi
+    stays."""
+    net = tmp_path / "grid.net.xml"
+    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3",
+                    "--grid.length", "100", "--default.speed", "13.9", "-o", str(net)],
+                   check=True, capture_output=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", ONE_SEGMENT, str(net), str(tmp_path / "taxi.add.xml"), mode],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-1000:]
+    lines = [line.split() for line in done.stdout.splitlines()]
+    stops = [x for x in lines if x[0] == "stop" and x[4] != "-"]
+    on_link = [x for x in stops if x[1] == "A2B2_0"]
+    events = [(x[0], x[2]) for x in lines if x[0] in ("pickup", "dropoff", "taxi_gone")]
+    fleet = next(x[1:] for x in lines if x[0] == "fleet")
+    if mode == "sumo":
+        assert len(on_link) == 2, stops  # the case: two stops on one segment
+        assert events[-2:] == [("dropoff", "p0"), ("taxi_gone", "taxi0")], events
+        assert fleet == []
+    else:
+        assert len(on_link) == 1 and float(on_link[0][2]) == 0.0, stops
+        assert events == [("pickup", "p0"), ("dropoff", "p0"), ("pickup", "p1"),
+                          ("dropoff", "p1")], events  # fmt: skip
+        assert fleet == ["taxi0"]

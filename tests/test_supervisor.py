@@ -18,8 +18,9 @@ from tests.test_cosim import town_config
 
 
 def start_run(small_town: Path, out: Path) -> subprocess.Popen[str]:
-    # sim.seed 1: at seed 0 SUMO segfaults by itself at 17:22:00, 0.6 s after the third
-    # epoch on an idle machine, too soon for a test that acts on the live run then.
+    # sim.seed 1: at seed 0 this run segfaulted inside SUMO at 17:22:00, 0.6 s after the
+    # third epoch, until the kernel joined stops on one meso segment (docs/sumo-notes.md);
+    # a test that acts on the live run then needs a run that stays up.
     config = town_config(small_town, **{"sim.duration_s": 1800, "sim.seed": 1})
     path = out.with_suffix(".toml")
     from cosim.config import dumps

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import math
 import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -153,6 +154,36 @@ class Stop:
     reservation: str
 
 
+@dataclass(frozen=True)
+class _StopSpec:
+    """A stop as `SumoKernel._set_stops` sets it again (SUMO's own fields, in metres)."""
+
+    lane: str
+    start_m: float
+    end_m: float
+    duration_s: float
+    flags: int
+    act_type: str
+
+    @property
+    def edge(self) -> str:
+        return self.lane.rsplit("_", 1)[0]
+
+    @staticmethod
+    def of(x: libsumo.TraCINextStopData) -> _StopSpec:
+        """The stop SUMO lists; of its flags only triggered and parking are kept (the
+        others are SUMO's own: reached, and the like)."""
+        flags = x.stopFlags & (libsumo.STOP_TRIGGERED | libsumo.STOP_PARKING)
+        return _StopSpec(x.lane, float(x.startPos), float(x.endPos), float(x.duration),
+                         int(flags), str(x.actType))  # fmt: skip
+
+    def joined(self, later: _StopSpec) -> _StopSpec:
+        """One stop over this one and a `later` one further along the same lane."""
+        return _StopSpec(self.lane, min(self.start_m, later.start_m), later.end_m,
+                         max(self.duration_s, later.duration_s), self.flags | later.flags,
+                         f"{self.act_type},{later.act_type}")  # fmt: skip
+
+
 @dataclass
 class KernelStats:
     """Counts over the run so far."""
@@ -204,6 +235,7 @@ class SumoKernel:
             options["--route-files"] = ",".join(str(p) for p in route_files)
         options.update(_pairs(extra_options))  # the caller's value wins over ours
         self._cmd = [str(sumo_binary("sumo"))] + [x for kv in options.items() for x in kv]
+        self._meso = options["--mesosim"] == "true"
         self._started = False
         self._present = set()
         self.fleet: set[str] = set()  # taxis added and not yet seen leaving
@@ -582,37 +614,91 @@ class SumoKernel:
     def _drive(self, taxi_id: str, edges: Sequence[str]) -> str | None:
         """`drive`, without the bookkeeping of the route's change."""
         v = libsumo.vehicle
-        before = [x for x in v.getStops(taxi_id) if x.arrival < 0]
+        before = [_StopSpec.of(x) for x in v.getStops(taxi_id) if x.arrival < 0]
         try:
             v.setRoute(taxi_id, list(edges))
             if not v.isRouteValid(taxi_id):  # a link closed to taxis, say: SUMO's router knows
                 return "the route is not valid for the taxi"
+        except libsumo.TraCIException as exc:
+            return str(exc)
+        return self._set_stops(taxi_id, before)
+
+    def _set_stops(self, taxi_id: str, wanted: Sequence[_StopSpec]) -> str | None:
+        """Make `wanted` the taxi's unreached stops, in order; None, or what went wrong.
+        Every unreached stop is removed first (SUMO's `setRoute` brings back old ones),
+        then ours are set one by one with their pickup and dropoff labels."""
+        v = libsumo.vehicle
+        try:
             for x in reversed(v.getStops(taxi_id)):  # setStop with duration 0 removes a stop
                 if x.arrival < 0:
                     edge, lane = x.lane.rsplit("_", 1)
                     v.setStop(taxi_id, edge, pos=x.endPos, laneIndex=int(lane), duration=0)
-            for x in before:
+            for x in wanted:
                 edge, lane = x.lane.rsplit("_", 1)
                 n = len(v.getStops(taxi_id))
-                v.setStop(taxi_id, edge, pos=x.endPos, laneIndex=int(lane), duration=x.duration,
-                          flags=x.stopFlags & (libsumo.STOP_TRIGGERED | libsumo.STOP_PARKING),
-                          startPos=x.startPos)  # fmt: skip
+                v.setStop(taxi_id, edge, pos=x.end_m, laneIndex=int(lane), duration=x.duration_s,
+                          flags=x.flags, startPos=x.start_m)  # fmt: skip
                 after = v.getStops(taxi_id)
                 new = [i for i, y in enumerate(after)
-                       if not y.actType and (y.lane, y.endPos) == (x.lane, x.endPos)]  # fmt: skip
+                       if not y.actType and (y.lane, y.endPos) == (x.lane, x.end_m)]  # fmt: skip
                 if len(after) != n + 1 or len(new) != 1:
-                    return f"stop {x.actType or x.lane} did not come back once"
-                v.setStopParameter(taxi_id, new[0], "actType", x.actType)
-                picks = [person for act, person, _ in _STOP_ACTS.findall(x.actType)
+                    return f"stop {x.act_type or x.lane} did not come back once"
+                v.setStopParameter(taxi_id, new[0], "actType", x.act_type)
+                picks = [person for act, person, _ in _STOP_ACTS.findall(x.act_type)
                          if act == "pickup"]  # fmt: skip
                 if picks:
                     v.setStopParameter(taxi_id, new[0], "permitted", " ".join(picks))
         except libsumo.TraCIException as exc:
             return str(exc)
         got = [(y.lane, y.endPos, y.actType) for y in v.getStops(taxi_id) if y.arrival < 0]
-        if got != [(x.lane, x.endPos, x.actType) for x in before]:
+        if got != [(x.lane, x.end_m, x.act_type) for x in wanted]:
             return "the stops came back in another order"
         return None
+
+    def join_stops(self, taxi_id: str) -> str | None:
+        """Join the dispatched taxi's unreached customer stops that share a meso segment
+        into one stop over all their positions; None, or why they could not be joined
+        (SUMO's own stops are then restored by dispatching the taxi again).
+
+        Meso makes every stop of a segment when the taxi enters it, but lets customers
+        alight only where the first of them covers their arrival position: a pickup at
+        the start of a short link followed by a dropoff at its end carried the dropped
+        customer on, and the taxi left SUMO with it at the end of its route
+        (docs/sumo-notes.md). SUMO joins stops at one place itself, as here.
+        """
+        if not self._meso:
+            return None
+        v = libsumo.vehicle
+        unreached = [_StopSpec.of(x) for x in v.getStops(taxi_id) if x.arrival < 0]
+        joined: list[_StopSpec] = []
+        for x in unreached:
+            last = joined[-1] if joined else None
+            if last is not None and self._one_segment(last, x):
+                joined[-1] = last.joined(x)
+            else:
+                joined.append(x)
+        if len(joined) == len(unreached):
+            return None
+        why = self._set_stops(taxi_id, joined)
+        if why is not None:
+            reservations = [r for x in unreached for _, _, r in _STOP_ACTS.findall(x.act_type)]
+            with contextlib.suppress(libsumo.TraCIException):
+                libsumo.vehicle.dispatchTaxi(taxi_id, reservations)
+        return why
+
+    def _one_segment(self, first: _StopSpec, then: _StopSpec) -> bool:
+        """Whether customer stop `then` follows `first` on the same meso segment (further
+        along it: SUMO puts a stop behind the last on its edge on a later pass)."""
+        return bool(first.act_type and then.act_type) and then.edge == first.edge and (
+            first.end_m < then.end_m
+        ) and self._segment_of(then.edge, then.end_m) == self._segment_of(first.edge, first.end_m)
+
+    def _segment_of(self, edge: str, pos_m: float) -> int:
+        """The index of the meso segment of `edge` that holds a stop ending at `pos_m`
+        (SUMO's `MELoop::getSegmentForEdge`: the first segment reaching that far)."""
+        length = libsumo.lane.getLength(f"{edge}_0")
+        n = max(1, int(length / MESO_SEGMENT_M + 0.5))
+        return min(n - 1, max(0, math.ceil(pos_m / (length / n)) - 1))
 
     def advance(
         self, t_s: float, watch: set[str], riding: dict[str, str], *,
