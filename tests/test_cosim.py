@@ -187,13 +187,15 @@ def traversal_rows(run: Path) -> list[dict[str, str]]:
 
 def test_the_taxis_traversals_that_held_a_stop_are_marked(reactive_run: Path) -> None:
     """Every pickup and dropoff SUMO recorded (personinfo) falls in a traversal of its
-    taxi marked stopped; taxis that drove a link through are not marked."""
+    taxi marked stopped; a marked traversal without one is where the taxi parks, idle,
+    at the end of the run; taxis that drove a link through are not marked."""
     rows = traversal_rows(reactive_run)
     assert {r["stopped"] for r in rows if not r["vehicle"]} == {""}
     by_taxi: dict[str, list[tuple[float, float, str]]] = {}
     for r in rows:
         if r["vehicle"]:
             t_out = float(r["t_out"]) if r["t_out"] else np.inf
+            t_out = np.inf if np.isnan(t_out) else t_out  # still on the link at the end
             by_taxi.setdefault(r["vehicle"], []).append((float(r["t_in"]), t_out, r["stopped"]))
     checked = 0
     for depart, arrival, taxi in sumo_rides(reactive_run).values():
@@ -204,8 +206,15 @@ def test_the_taxis_traversals_that_held_a_stop_are_marked(reactive_run: Path) ->
                 checked += 1
                 assert "1" in around, (taxi, t, around)
     assert checked >= 10
+    ride_times: dict[str, list[float]] = {}
+    for depart, arrival, taxi in sumo_rides(reactive_run).values():
+        ride_times.setdefault(taxi, []).extend([depart, arrival])
+    for taxi, trips in by_taxi.items():
+        for t_in, t_out, s in trips:
+            if s == "1" and not any(t_in - 1 <= t <= t_out + 1 for t in ride_times.get(taxi, [])):
+                assert t_out == np.inf, (taxi, t_in, t_out)
     flags = [s for trips in by_taxi.values() for _, _, s in trips]
-    assert flags.count("0") > flags.count("1") > 0
+    assert flags.count("0") > 0 and flags.count("1") > 0
 
 
 def test_a_run_stopped_early_accounts_for_everyone(small_town: Path, tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ has removed must never be read.
 from __future__ import annotations
 
 import contextlib
+import functools
 import heapq
 import math
 import re
@@ -629,28 +630,48 @@ class SumoKernel:
         then ours are set one by one with their pickup and dropoff labels."""
         v = libsumo.vehicle
         try:
-            for x in reversed(v.getStops(taxi_id)):  # setStop with duration 0 removes a stop
-                if x.arrival < 0:
-                    edge, lane = x.lane.rsplit("_", 1)
-                    v.setStop(taxi_id, edge, pos=x.endPos, laneIndex=int(lane), duration=0)
+            self._remove_stops(taxi_id, [_StopSpec.of(x) for x in v.getStops(taxi_id)
+                                         if x.arrival < 0])  # fmt: skip
             for x in wanted:
-                edge, lane = x.lane.rsplit("_", 1)
-                n = len(v.getStops(taxi_id))
-                v.setStop(taxi_id, edge, pos=x.end_m, laneIndex=int(lane), duration=x.duration_s,
-                          flags=x.flags, startPos=x.start_m)  # fmt: skip
-                after = v.getStops(taxi_id)
-                new = [i for i, y in enumerate(after)
-                       if not y.actType and (y.lane, y.endPos) == (x.lane, x.end_m)]  # fmt: skip
-                if len(after) != n + 1 or len(new) != 1:
-                    return f"stop {x.act_type or x.lane} did not come back once"
-                v.setStopParameter(taxi_id, new[0], "actType", x.act_type)
-                picks = [person for act, person, _ in _STOP_ACTS.findall(x.act_type)
-                         if act == "pickup"]  # fmt: skip
-                if picks:
-                    v.setStopParameter(taxi_id, new[0], "permitted", " ".join(picks))
+                if (why := self._add_stop(taxi_id, x)) is not None:
+                    return why
         except libsumo.TraCIException as exc:
             return str(exc)
-        got = [(y.lane, y.endPos, y.actType) for y in v.getStops(taxi_id) if y.arrival < 0]
+        return self._check_stops(taxi_id, wanted)
+
+    @staticmethod
+    def _remove_stops(taxi_id: str, stops: Sequence[_StopSpec]) -> None:
+        """Remove these unreached stops (`setStop` with duration 0 removes the stop it
+        names by lane and end), last first."""
+        for x in reversed(stops):
+            edge, lane = x.lane.rsplit("_", 1)
+            libsumo.vehicle.setStop(taxi_id, edge, pos=x.end_m, laneIndex=int(lane), duration=0)
+
+    @staticmethod
+    def _add_stop(taxi_id: str, x: _StopSpec) -> str | None:
+        """Set one stop with its pickup and dropoff labels; None, or what went wrong.
+        (SUMO puts it on the first pass over its edge after the taxi, among the others.)"""
+        v = libsumo.vehicle
+        edge, lane = x.lane.rsplit("_", 1)
+        n = len(v.getStops(taxi_id))
+        v.setStop(taxi_id, edge, pos=x.end_m, laneIndex=int(lane), duration=x.duration_s,
+                  flags=x.flags, startPos=x.start_m)  # fmt: skip
+        after = v.getStops(taxi_id)
+        new = [i for i, y in enumerate(after)
+               if not y.actType and (y.lane, y.endPos) == (x.lane, x.end_m)]  # fmt: skip
+        if len(after) != n + 1 or len(new) != 1:
+            return f"stop {x.act_type or x.lane} did not come back once"
+        v.setStopParameter(taxi_id, new[0], "actType", x.act_type)
+        picks = [person for act, person, _ in _STOP_ACTS.findall(x.act_type) if act == "pickup"]
+        if picks:
+            v.setStopParameter(taxi_id, new[0], "permitted", " ".join(picks))
+        return None
+
+    @staticmethod
+    def _check_stops(taxi_id: str, wanted: Sequence[_StopSpec]) -> str | None:
+        """None if the taxi's unreached stops are `wanted`, in order."""
+        got = [(y.lane, y.endPos, y.actType) for y in libsumo.vehicle.getStops(taxi_id)
+               if y.arrival < 0]  # fmt: skip
         if got != [(x.lane, x.end_m, x.act_type) for x in wanted]:
             return "the stops came back in another order"
         return None
@@ -664,22 +685,33 @@ class SumoKernel:
         alight only where the first of them covers their arrival position: a pickup at
         the start of a short link followed by a dropoff at its end carried the dropped
         customer on, and the taxi left SUMO with it at the end of its route
-        (docs/sumo-notes.md). SUMO joins stops at one place itself, as here.
+        (docs/sumo-notes.md). SUMO joins stops at one place itself, as here. Only the
+        joined stops are set again: SUMO puts a stop on the first pass over its edge,
+        which for another stop may not be the pass it was on.
         """
         if not self._meso:
             return None
         v = libsumo.vehicle
         unreached = [_StopSpec.of(x) for x in v.getStops(taxi_id) if x.arrival < 0]
-        joined: list[_StopSpec] = []
+        groups: list[list[_StopSpec]] = []
         for x in unreached:
-            last = joined[-1] if joined else None
-            if last is not None and self._one_segment(last, x):
-                joined[-1] = last.joined(x)
+            if groups and self._one_segment(groups[-1][-1], x):
+                groups[-1].append(x)
             else:
-                joined.append(x)
-        if len(joined) == len(unreached):
+                groups.append([x])
+        if len(groups) == len(unreached):
             return None
-        why = self._set_stops(taxi_id, joined)
+        wanted = [functools.reduce(_StopSpec.joined, g) for g in groups]
+        why = None
+        try:
+            for g, x in zip(reversed(groups), reversed(wanted), strict=True):
+                if len(g) > 1:
+                    self._remove_stops(taxi_id, g)
+                    if (why := self._add_stop(taxi_id, x)) is not None:
+                        break
+        except libsumo.TraCIException as exc:
+            why = str(exc)
+        why = why or self._check_stops(taxi_id, wanted)
         if why is not None:
             reservations = [r for x in unreached for _, _, r in _STOP_ACTS.findall(x.act_type)]
             with contextlib.suppress(libsumo.TraCIException):
