@@ -160,8 +160,13 @@ class TravelTimeOracle:
     def to_links_within(
         self, targets: ArrayLike, limits_s: ArrayLike,
         needed: Sequence[ArrayLike] | None = None, *, t_now_s: float | None = None,
+        out: FloatArray | None = None, rows: ArrayLike | None = None,
     ) -> FloatArray:  # fmt: skip
         """Like `to_links`, with a limit per target (compiled binary-heap Dijkstra).
+
+        With `out` (an (m, n_links) table) and `rows` (a distinct row index per target),
+        each target's times are written into its row of `out`, which is returned: a
+        caller that keeps a table saves a copy of every row.
 
         With `needed` (per target, the source links whose times matter), a search
         stops as soon as all of those are settled: the row is then exact for them,
@@ -193,9 +198,16 @@ class TravelTimeOracle:
         timed = t_now_s is not None and self.time_dependent
         times = self._td_times if timed else np.zeros((self.n_links, 0))
         deadlines = limits + (float(t_now_s) if t_now_s is not None else 0.0)
-        return _bounded_searches(m.indptr, m.indices, m.data, times, self._td_t0_s,
-                                 self._td_bin_s, idx, limits, deadlines, ptr, flat,
-                                 early)  # fmt: skip
+        if out is None:
+            out = np.empty((idx.size, self.n_links))
+            rows = np.arange(idx.size)
+        rows_arr = np.asarray(rows, dtype=np.int64).ravel()
+        if (rows_arr.size != idx.size or out.ndim != 2 or out.shape[1] != self.n_links
+                or np.unique(rows_arr).size != rows_arr.size):  # fmt: skip
+            raise ValueError("out needs n_links columns, and rows one distinct row per target")
+        _bounded_searches(m.indptr, m.indices, m.data, times, self._td_t0_s, self._td_bin_s,
+                          idx, limits, deadlines, ptr, flat, early, out, rows_arr)  # fmt: skip
+        return out
 
     def paired(self, sources: ArrayLike, targets: ArrayLike) -> FloatArray:
         """The cost from each source to its own target (element-wise), on the static
@@ -373,20 +385,20 @@ def _bounded_searches(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
     times: FloatArray, t0: float, bin_s: float, sources: NDArray[np.int64],
     limits: NDArray[np.float64], deadlines: NDArray[np.float64], need_ptr: NDArray[np.int64],
-    need: NDArray[np.int64], early: bool,
-) -> FloatArray:  # fmt: skip
-    """One Dijkstra per source on the CSR graph, not beyond its limit (inf there); with
-    `early`, each stops once its `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled.
-    With binned `times` (a reverse graph), the links are timed to reach the source by
-    its deadline (`TravelTimeOracle.to_links_within`) instead of by `data`, where that
-    deadline is finite. The searches are independent, so they run on all cores, each
-    with its own heap."""
-    n = indptr.size - 1
-    out = np.full((sources.size, n), np.inf)
+    need: NDArray[np.int64], early: bool, out: FloatArray, out_rows: NDArray[np.int64],
+) -> None:  # fmt: skip
+    """One Dijkstra per source on the CSR graph into row `out_rows[k]` of `out`, not
+    beyond its limit (inf there); with `early`, each stops once its
+    `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled. With binned `times` (a
+    reverse graph), the links are timed to reach the source by its deadline
+    (`TravelTimeOracle.to_links_within`) instead of by `data`, where that deadline is
+    finite. The searches are independent, so they run on all cores, each with its own
+    heap."""
     for k in prange(sources.size):
+        row = out[out_rows[k]]
+        row[:] = np.inf
         _bounded_search(indptr, indices, data, times, t0, bin_s, sources[k], limits[k],
-                        deadlines[k], need[need_ptr[k]:need_ptr[k + 1]], early, out[k])  # fmt: skip
-    return out
+                        deadlines[k], need[need_ptr[k]:need_ptr[k + 1]], early, row)  # fmt: skip
 
 
 @njit(cache=True)

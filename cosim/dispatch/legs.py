@@ -65,30 +65,11 @@ class LegTimes:
         # fewer sources than it did.
         partial = [t for t in todo if needed is not None and t not in self._row]
         full = [t for t in todo if needed is None or t in self._row]
-        todo = partial + full
-        blocks = []
-        if partial:
-            # A pickup on a link the vehicle is on (or drops off at) goes round the loop.
-            need = [np.unique(np.concatenate([*sources[t], self.oracle.arcs_from(t)[0]]))
-                    for t in partial]  # fmt: skip
-            blocks.append(
-                self.oracle.to_links_within(
-                    partial, [best[t] for t in partial], need, t_now_s=self.t_now_s
-                )
-            )
-        if full:
-            # Never shrink a row's reach when it is searched again.
-            for t in full:
-                if t in self._row:
-                    best[t] = max(best[t], float(self._limit_s[self._row[t]]))
-            blocks.append(
-                self.oracle.to_links_within(full, [best[t] for t in full], t_now_s=self.t_now_s)
-            )
-        rows = np.vstack(blocks)
-        is_partial = [True] * len(partial) + [False] * len(full)
-        self.searches += len(todo)
+        for t in full:  # never shrink a row's reach when it is searched again
+            if t in self._row:
+                best[t] = max(best[t], float(self._limit_s[self._row[t]]))
         start = len(self._row)
-        fresh = [link for link in todo if link not in self._row]
+        fresh = [link for link in partial + full if link not in self._row]
         if start + len(fresh) > self._table.shape[0]:  # grow by doubling: few copies per epoch
             size = max(2 * self._table.shape[0], start + len(fresh))
             table = np.empty((size, self._table.shape[1]))
@@ -100,11 +81,25 @@ class LegTimes:
             )
         for i, link in enumerate(fresh):
             self._row[link] = start + i
-        for i, link in enumerate(todo):
-            row = self._row[link]
-            self._table[row] = rows[i]
-            self._limit_s[row] = best[link]
-            self._partial[row] = is_partial[i]
+        # The searches write their rows of the table in place.
+        if partial:
+            # A pickup on a link the vehicle is on (or drops off at) goes round the loop.
+            need = [np.unique(np.concatenate([*sources[t], self.oracle.arcs_from(t)[0]]))
+                    for t in partial]  # fmt: skip
+            self.oracle.to_links_within(
+                partial, [best[t] for t in partial], need, t_now_s=self.t_now_s,
+                out=self._table, rows=[self._row[t] for t in partial],
+            )  # fmt: skip
+        if full:
+            self.oracle.to_links_within(
+                full, [best[t] for t in full], t_now_s=self.t_now_s,
+                out=self._table, rows=[self._row[t] for t in full],
+            )  # fmt: skip
+        self.searches += len(partial) + len(full)
+        for group, is_partial in ((partial, True), (full, False)):
+            for link in group:
+                self._limit_s[self._row[link]] = best[link]
+                self._partial[self._row[link]] = is_partial
 
     def into(self, link: int) -> NDArray[np.float64]:
         """Time from every link to `link` (inf beyond its search limit, and everywhere if
