@@ -15,7 +15,10 @@ and seed from the same start (the warm-up included) to the run's end, and each
 taxi as a plain car on a fixed route, the links the run's taxi drove
 (traversals.csv.gz), from the moment it left its first link. The link states
 are read every epoch, as the co-simulation reads them. Its line carries the
-default run's wall time over the floor's.
+default run's wall time over the floor's. With `--repeat N` the default run and
+its floor run N times, each pair one after the other, and a last line carries
+the N ratios and their median: this machine's speed drifts (the floor alone has
+taken 10.7 to 23.0 s), and a pair run close together shares most of a drift.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import cosim_cli_run, run_fresh
@@ -101,18 +106,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--peer-duration-s", type=float, default=600.0)
     parser.add_argument("--skip-default", action="store_true", help="only the short runs")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="run the default and its floor N times, one after the other, "
+                             "and print the median of the N ratios")  # fmt: skip
     parser.add_argument("--skip-peer", action="store_true",
                         help="only the default run (no SUMO dispatcher, which is slow)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-cosim-") as tmp:
         base = Path(tmp)
-        if not args.skip_default:
-            line = run("default", base / "default", []) | {"target_wall_s": 300}
+        ratios = []
+        for k in range(0 if args.skip_default else args.repeat):
+            line = run("default", base / f"default{k}", []) | {"target_wall_s": 300}
             print(json.dumps(line), flush=True)
-            bottom = run_fresh(floor, str(base / "default"))
-            bottom["default_over_floor"] = round(line["wall_time_s"] / bottom["wall_time_s"], 2)
+            bottom = run_fresh(floor, str(base / f"default{k}"))
+            ratios.append(round(line["wall_time_s"] / bottom["wall_time_s"], 2))
+            bottom["default_over_floor"] = ratios[-1]
             bottom["target_ratio"] = 3.0
             print(json.dumps(bottom), flush=True)
+        if len(ratios) > 1:  # this machine's speed drifts: the pairs' median, each pair's own
+            print(json.dumps({"run": "floor_pairs", "default_over_floor": ratios,
+                              "median": float(np.median(ratios)), "target_ratio": 3.0}),
+                  flush=True)  # fmt: skip
         if args.skip_peer:
             return
         short = [f"sim.duration_s={args.peer_duration_s}"]
