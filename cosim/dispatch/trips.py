@@ -195,8 +195,7 @@ def _grow(
         if size == n_fixed + 1 and not out:
             break  # the base plan is infeasible
         masks, costs, last = route_layer(*args, prev, pair_ok, n_fixed, size)
-        no_stops = n_fixed == 0 and not on
-        ends = np.where((masks == 0) & no_stops, vehicle.link, links[last])
-        out += zip(masks.tolist(), costs.tolist(), ends.tolist(), strict=True)
+        # A plan without stops ends where the vehicle is: its last node is 0, links[0].
+        out += zip(masks.tolist(), costs.tolist(), links[last].tolist(), strict=True)
         prev = masks
     return out
