@@ -201,6 +201,8 @@ class TravelTimeOracle:
         if out is None:
             out = np.empty((idx.size, self.n_links))
             rows = np.arange(idx.size)
+        elif rows is None:
+            raise ValueError("rows must be given with out")
         rows_arr = np.asarray(rows, dtype=np.int64).ravel()
         if (rows_arr.size != idx.size or out.ndim != 2 or out.shape[1] != self.n_links
                 or np.unique(rows_arr).size != rows_arr.size):  # fmt: skip

@@ -162,6 +162,15 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
     for k in range(targets.size):
         np.testing.assert_allclose(early[k][needed[k]], full[k][needed[k]])
     assert np.isinf(early).sum() > 0  # and it did stop early somewhere
+    # Into given rows of a table: the same rows, and the other rows left alone.
+    table = np.full((targets.size + 3, style_graph.n_links), -1.0)
+    rows = rng.permutation(targets.size + 3)[: targets.size]
+    assert oracle.to_links_within(targets, limits, out=table, rows=rows) is table
+    np.testing.assert_array_equal(table[rows], ours)
+    others = np.setdiff1d(np.arange(table.shape[0]), rows)
+    assert np.all(table[others] == -1.0)
+    with pytest.raises(ValueError):
+        oracle.to_links_within(targets[:2], limits[:2], out=table, rows=[0, 0])
 
 
 @settings(max_examples=60, deadline=None)

@@ -16,8 +16,8 @@ import pytest
 
 from cosim.network.netconvert import sumo_binary
 
-# A taxi carries p0 and holds p1 (dispatched, not picked up); then it leaves SUMO.
-SCENARIO = r"""
+# The start of a scenario: a kernel on NET with taxis of capacity 4 (argv: NET ADD MODE).
+KERNEL = r"""
 import sys
 import libsumo as ls
 from cosim.traffic.sumo import SumoKernel, taxi_options, taxi_type_xml
@@ -27,9 +27,13 @@ open(add, "w").write(taxi_type_xml(4))
 k = SumoKernel(net, [], extra_options=[*taxi_options("traci", period_s=30.0),
                                        "--additional-files", add])
 k.start()
+watch, riding = set(), {}
+"""
+
+# A taxi carries p0 and holds p1 (dispatched, not picked up); then it leaves SUMO.
+SCENARIO = KERNEL + r"""
 k.add_taxi("taxi0", "A0A1")
 k.add_taxi("taxi1", "C0C1")
-watch, riding = set(), {}
 k.advance(2, watch, riding)
 for p, o, d in (("p0", "A1A2", "B2B1"), ("p1", "B1B2", "C1C0")):
     ls.person.add(p, o, pos=0.0, depart=3)
@@ -175,18 +179,8 @@ def test_an_error_leaves_sumo_open_where_the_child_asks(grid3: Path, mode: str) 
 
 # p0 rides to the link where p1 waits: p1's pickup at the link's start and p0's dropoff
 # at its end fall on one meso segment (the links are 90 m).
-ONE_SEGMENT = r"""
-import sys
-import libsumo as ls
-from cosim.traffic.sumo import SumoKernel, taxi_options, taxi_type_xml
-
-net, add, mode = sys.argv[1:4]
-open(add, "w").write(taxi_type_xml(4))
-k = SumoKernel(net, [], extra_options=[*taxi_options("traci", period_s=30.0),
-                                       "--additional-files", add])
-k.start()
+ONE_SEGMENT = KERNEL + r"""
 k.add_taxi("taxi0", "A0A1")
-watch, riding = set(), {}
 k.advance(2, watch, riding)
 for p, o, d in (("p0", "A1A2", "A2B2"), ("p1", "A2B2", "B2C2")):
     ls.person.add(p, o, pos=0.0, depart=3)

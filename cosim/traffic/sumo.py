@@ -518,10 +518,9 @@ class SumoKernel:
         return not (stop.edge == v.getRoadID(taxi_id) and stop.pos_m > v.getLanePosition(taxi_id))
 
     def segment_m(self, edge: str) -> float:
-        """The length of the meso segments of `edge` (SUMO splits an edge into
-        round(length / 98 m) equal segments, at least one)."""
-        length = libsumo.lane.getLength(f"{edge}_0")
-        return length / max(1, int(length / MESO_SEGMENT_M + 0.5))
+        """The length of the meso segments of `edge`."""
+        length, n = _segments(edge)
+        return length / n
 
     def next_stop(self, taxi_id: str) -> tuple[str | None, bool]:
         """The person of the taxi's next stop if it is a pickup or dropoff (else None), and
@@ -712,10 +711,9 @@ class SumoKernel:
         except libsumo.TraCIException as exc:
             why = str(exc)
         why = why or self._check_stops(taxi_id, wanted)
-        if why is not None:
-            reservations = [r for x in unreached for _, _, r in _STOP_ACTS.findall(x.act_type)]
-            with contextlib.suppress(libsumo.TraCIException):
-                libsumo.vehicle.dispatchTaxi(taxi_id, reservations)
+        if why is not None:  # SUMO's own stops again (and its route, read as a new one)
+            self.dispatch(taxi_id, [r for x in unreached
+                                    for _, _, r in _STOP_ACTS.findall(x.act_type)])  # fmt: skip
         return why
 
     def _one_segment(self, first: _StopSpec, then: _StopSpec) -> bool:
@@ -728,8 +726,7 @@ class SumoKernel:
     def _segment_of(self, edge: str, pos_m: float) -> int:
         """The index of the meso segment of `edge` that holds a stop ending at `pos_m`
         (SUMO's `MELoop::getSegmentForEdge`: the first segment reaching that far)."""
-        length = libsumo.lane.getLength(f"{edge}_0")
-        n = max(1, int(length / MESO_SEGMENT_M + 0.5))
+        length, n = _segments(edge)
         return min(n - 1, max(0, math.ceil(pos_m / (length / n)) - 1))
 
     def advance(
@@ -825,6 +822,13 @@ class SumoKernel:
         speeds = np.fromiter((edge.getLastStepMeanSpeed(e) for e in self.link_ids), np.float64)
         counts = np.fromiter((edge.getLastStepVehicleNumber(e) for e in self.link_ids), np.int64)
         return speeds, counts
+
+
+def _segments(edge: str) -> tuple[float, int]:
+    """The length of `edge` and its number of meso segments (SUMO splits an edge into
+    round(length / 98 m) equal segments, at least one)."""
+    length = float(libsumo.lane.getLength(f"{edge}_0"))
+    return length, max(1, int(length / MESO_SEGMENT_M + 0.5))
 
 
 def _pairs(options: Sequence[str]) -> dict[str, str]:
