@@ -204,9 +204,13 @@ class TravelTimeOracle:
         elif rows is None:
             raise ValueError("rows must be given with out")
         rows_arr = np.asarray(rows, dtype=np.int64).ravel()
-        if (rows_arr.size != idx.size or out.ndim != 2 or out.shape[1] != self.n_links
+        # The compiled searches write rows in parallel and unchecked: no row twice, none outside.
+        inside = rows_arr.size == 0 or 0 <= rows_arr.min() <= rows_arr.max() < out.shape[0]
+        if (out.ndim != 2 or out.shape[1] != self.n_links or out.dtype != np.float64
+                or not out.flags.writeable or rows_arr.size != idx.size or not inside
                 or np.unique(rows_arr).size != rows_arr.size):  # fmt: skip
-            raise ValueError("out needs n_links columns, and rows one distinct row per target")
+            raise ValueError("out needs n_links float columns, and rows one distinct row "
+                             "of it per target")  # fmt: skip
         _bounded_searches(m.indptr, m.indices, m.data, times, self._td_t0_s, self._td_bin_s,
                           idx, limits, deadlines, ptr, flat, early, out, rows_arr)  # fmt: skip
         return out

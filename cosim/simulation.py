@@ -677,9 +677,14 @@ class EpochLoop:
     def _dispatch(self, kernel: SumoKernel, vid: str, reservations: list[str],
                   t_s: float) -> str | None:  # fmt: skip
         """`kernel.dispatch`, then the taxi's stops on one meso segment joined (or SUMO
-        would not set down a customer there); None, or why SUMO refused the dispatch."""
+        would not set down a customer there); None, or why SUMO refused the dispatch
+        (if it refused the dispatch that restores its own stops after a failed join,
+        the taxi holds only part of them: the repair phase sends it again)."""
         error = kernel.dispatch(vid, reservations)
-        if error is None and (why := kernel.join_stops(vid)) is not None:
+        if error is not None:
+            return error
+        why, error = kernel.join_stops(vid)
+        if why is not None:
             self.emit(Fault(t_s, "stops_unjoined", vehicle=vid, detail=why))
         return error
 

@@ -169,8 +169,9 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
     np.testing.assert_array_equal(table[rows], ours)
     others = np.setdiff1d(np.arange(table.shape[0]), rows)
     assert np.all(table[others] == -1.0)
-    with pytest.raises(ValueError):
-        oracle.to_links_within(targets[:2], limits[:2], out=table, rows=[0, 0])
+    for bad in ([0, 0], [-1, 3], [0, table.shape[0]]):
+        with pytest.raises(ValueError):
+            oracle.to_links_within(targets[:2], limits[:2], out=table, rows=bad)
 
 
 @settings(max_examples=60, deadline=None)

@@ -191,7 +191,7 @@ k.new_reservations()
 res = k.reservation_of
 assert k.dispatch("taxi0", [res["p0"], res["p1"], res["p0"], res["p1"]]) is None
 if mode == "joined":
-    assert k.join_stops("taxi0") is None
+    assert k.join_stops("taxi0") == (None, None)
 for s in ls.vehicle.getStops("taxi0"):
     print("stop", s.lane, s.startPos, s.endPos, s.actType.replace(" ", "_") or "-", flush=True)
 for e in k.advance(120, watch, riding):
@@ -201,15 +201,15 @@ k.close()
 """
 
 
-@pytest.mark.parametrize("mode", ["sumo", "joined"])
-def test_a_dropoff_behind_a_pickup_on_one_segment(tmp_path: Path, mode: str) -> None:
+@pytest.mark.parametrize(("link_m", "mode"), [(100, "sumo"), (100, "joined"), (300, "joined")])
+def test_a_dropoff_behind_a_pickup_on_one_segment(tmp_path: Path, link_m: int, mode: str) -> None:
     """Meso sets down only customers whose stop is the first of its segment: SUMO's own
     stops carry p0 past its link and the taxi leaves SUMO with it at its route's end.
     With the two stops joined (`SumoKernel.join_stops`), p0 alights there and the taxi
-    stays."""
+    stays. On links of three segments the two stops are apart and stay two."""
     net = tmp_path / "grid.net.xml"
     subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3",
-                    "--grid.length", "100", "--default.speed", "13.9", "-o", str(net)],
+                    "--grid.length", str(link_m), "--default.speed", "13.9", "-o", str(net)],
                    check=True, capture_output=True)  # fmt: skip
     done = subprocess.run(
         [sys.executable, "-c", ONE_SEGMENT, str(net), str(tmp_path / "taxi.add.xml"), mode],
@@ -225,8 +225,12 @@ def test_a_dropoff_behind_a_pickup_on_one_segment(tmp_path: Path, mode: str) -> 
         assert len(on_link) == 2, stops  # the case: two stops on one segment
         assert events[-2:] == [("dropoff", "p0"), ("taxi_gone", "taxi0")], events
         assert fleet == []
-    else:
+        return
+    if link_m == 100:  # one stop, made on entering the link: p0 alights, then p1 boards
         assert len(on_link) == 1 and float(on_link[0][2]) == 0.0, stops
-        assert events == [("pickup", "p0"), ("dropoff", "p0"), ("pickup", "p1"),
-                          ("dropoff", "p1")], events  # fmt: skip
-        assert fleet == ["taxi0"]
+        order = [("pickup", "p0"), ("dropoff", "p0"), ("pickup", "p1"), ("dropoff", "p1")]
+    else:  # a stop in the link's first segment and one in its last
+        assert [float(x[3]) for x in on_link] == [5.0, float(stops[-1][3])], stops
+        order = [("pickup", "p0"), ("pickup", "p1"), ("dropoff", "p0"), ("dropoff", "p1")]
+    assert events == order
+    assert fleet == ["taxi0"]

@@ -112,6 +112,8 @@ def main() -> None:
     parser.add_argument("--skip-peer", action="store_true",
                         help="only the default run (no SUMO dispatcher, which is slow)")
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error("--repeat must be at least 1")
     with tempfile.TemporaryDirectory(prefix="bench-cosim-") as tmp:
         base = Path(tmp)
         ratios = []

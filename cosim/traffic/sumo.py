@@ -675,10 +675,12 @@ class SumoKernel:
             return "the stops came back in another order"
         return None
 
-    def join_stops(self, taxi_id: str) -> str | None:
+    def join_stops(self, taxi_id: str) -> tuple[str | None, str | None]:
         """Join the dispatched taxi's unreached customer stops that share a meso segment
-        into one stop over all their positions; None, or why they could not be joined
-        (SUMO's own stops are then restored by dispatching the taxi again).
+        into one stop over all their positions. Returns why they could not be joined
+        (or None), and why SUMO then refused to dispatch the taxi again on its own
+        stops (or None): the taxi's stops are then SUMO's own, or, if both are set,
+        only part of them.
 
         Meso makes every stop of a segment when the taxi enters it, but lets customers
         alight only where the first of them covers their arrival position: a pickup at
@@ -689,7 +691,7 @@ class SumoKernel:
         which for another stop may not be the pass it was on.
         """
         if not self._meso:
-            return None
+            return None, None
         v = libsumo.vehicle
         unreached = [_StopSpec.of(x) for x in v.getStops(taxi_id) if x.arrival < 0]
         groups: list[list[_StopSpec]] = []
@@ -699,7 +701,7 @@ class SumoKernel:
             else:
                 groups.append([x])
         if len(groups) == len(unreached):
-            return None
+            return None, None
         wanted = [functools.reduce(_StopSpec.joined, g) for g in groups]
         why = None
         try:
@@ -711,15 +713,17 @@ class SumoKernel:
         except libsumo.TraCIException as exc:
             why = str(exc)
         why = why or self._check_stops(taxi_id, wanted)
-        if why is not None:  # SUMO's own stops again (and its route, read as a new one)
-            self.dispatch(taxi_id, [r for x in unreached
-                                    for _, _, r in _STOP_ACTS.findall(x.act_type)])  # fmt: skip
-        return why
+        if why is None:
+            return None, None
+        # SUMO's own stops again (and its route, read as a new one).
+        reservations = [r for x in unreached for _, _, r in _STOP_ACTS.findall(x.act_type)]
+        return why, self.dispatch(taxi_id, reservations)
 
     def _one_segment(self, first: _StopSpec, then: _StopSpec) -> bool:
         """Whether customer stop `then` follows `first` on the same meso segment (further
         along it: SUMO puts a stop behind the last on its edge on a later pass)."""
-        return bool(first.act_type and then.act_type) and then.edge == first.edge and (
+        customers = bool(_STOP_ACTS.search(first.act_type) and _STOP_ACTS.search(then.act_type))
+        return customers and then.edge == first.edge and (
             first.end_m < then.end_m
         ) and self._segment_of(then.edge, then.end_m) == self._segment_of(first.edge, first.end_m)
 
