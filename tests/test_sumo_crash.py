@@ -28,6 +28,20 @@ k = SumoKernel(net, [], extra_options=[*taxi_options("traci", period_s=30.0),
                                        "--additional-files", add])
 k.start()
 watch, riding = set(), {}
+
+
+# p0 and p1 (person, origin, destination) ask for a taxi at 3 s; at 5 s taxi0 is sent to
+# pick up both, then set both down. Returns the reservation of each person.
+def dispatch_both(rides):
+    for p, o, d in rides:
+        ls.person.add(p, o, pos=0.0, depart=3)
+        ls.person.appendDrivingStage(p, d, lines="taxi")
+        watch.add(p)
+    k.advance(5, watch, riding)
+    k.new_reservations()
+    res = k.reservation_of
+    assert k.dispatch("taxi0", [res["p0"], res["p1"], res["p0"], res["p1"]]) is None
+    return res
 """
 
 # A taxi carries p0 and holds p1 (dispatched, not picked up); then it leaves SUMO.
@@ -35,14 +49,7 @@ SCENARIO = KERNEL + r"""
 k.add_taxi("taxi0", "A0A1")
 k.add_taxi("taxi1", "C0C1")
 k.advance(2, watch, riding)
-for p, o, d in (("p0", "A1A2", "B2B1"), ("p1", "B1B2", "C1C0")):
-    ls.person.add(p, o, pos=0.0, depart=3)
-    ls.person.appendDrivingStage(p, d, lines="taxi")
-    watch.add(p)
-k.advance(5, watch, riding)
-k.new_reservations()
-res = k.reservation_of
-assert k.dispatch("taxi0", [res["p0"], res["p1"], res["p0"], res["p1"]]) is None
+res = dispatch_both((("p0", "A1A2", "B2B1"), ("p1", "B1B2", "C1C0")))
 while "p0" not in riding:
     k.advance(ls.simulation.getTime() + 1, watch, riding)
 ls.vehicle.remove("taxi0")  # as a jam teleport past its route's end, or a missed stop, did
@@ -182,14 +189,7 @@ def test_an_error_leaves_sumo_open_where_the_child_asks(grid3: Path, mode: str) 
 ONE_SEGMENT = KERNEL + r"""
 k.add_taxi("taxi0", "A0A1")
 k.advance(2, watch, riding)
-for p, o, d in (("p0", "A1A2", "A2B2"), ("p1", "A2B2", "B2C2")):
-    ls.person.add(p, o, pos=0.0, depart=3)
-    ls.person.appendDrivingStage(p, d, lines="taxi")
-    watch.add(p)
-k.advance(5, watch, riding)
-k.new_reservations()
-res = k.reservation_of
-assert k.dispatch("taxi0", [res["p0"], res["p1"], res["p0"], res["p1"]]) is None
+dispatch_both((("p0", "A1A2", "A2B2"), ("p1", "A2B2", "B2C2")))
 if mode == "joined":
     assert k.join_stops("taxi0") == (None, None)
 for s in ls.vehicle.getStops("taxi0"):
