@@ -158,8 +158,13 @@ def forecast_profile(live_s: NDArray[np.float64], profile: LinkTimeProfile, t_s:
     cols = np.clip(((t_s + horizons - profile.t0_s) // profile.bin_s).astype(np.int64),
                    0, n_bins - 1)  # fmt: skip
     anomaly = np.asarray(live_s, np.float64) / profile.at(t_s)
-    times = profile.times_s[:, cols] * anomaly[:, None] ** np.exp(-horizons / ANOMALY_TAU_S)
-    return LinkTimeProfile(profile.t0_s, profile.bin_s, times)
+    # Bins begun and bins beyond the horizon share their column and weight: each
+    # distinct pair is computed once (the powers were most of an epoch's forecast).
+    pairs, inverse = np.unique(np.stack([cols.astype(np.float64), horizons]), axis=1,
+                               return_inverse=True)  # fmt: skip
+    distinct = (profile.times_s[:, pairs[0].astype(np.int64)]
+                * anomaly[:, None] ** np.exp(-pairs[1] / ANOMALY_TAU_S))  # fmt: skip
+    return LinkTimeProfile(profile.t0_s, profile.bin_s, distinct[:, inverse.reshape(-1)])
 
 
 def _links_digest(graph: LinkGraph) -> str:
