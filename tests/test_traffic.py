@@ -66,11 +66,14 @@ def test_loaded_links_slow_down(style_graph, routes, busy) -> None:
 
 
 
-def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool) -> list:
-    """A quarter hour of heavy traffic from `begin_s`, five vehicles removed after 300 s."""
+def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
+                options: tuple[str, ...] = (), end_s: float = 900.0) -> list:
+    """Heavy traffic from `begin_s` to `end_s` after it, five vehicles removed after
+    300 s."""
     index = {lid: i for i, lid in enumerate(style_graph.link_ids)}
     kernel = SumoKernel(NET, style_graph.link_ids, route_files=[path], begin_s=begin_s,
-                        end_s=begin_s + 900, scale=1.0, seed=0)  # fmt: skip
+                        end_s=begin_s + end_s, scale=1.0, seed=0,
+                        extra_options=options)  # fmt: skip
     kernel.read_every_vehicle = every_vehicle
     kernel.recorder = rec = TraversalRecorder(index, {})
     with kernel:
@@ -79,7 +82,7 @@ def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool)
         for v in gone:
             kernel.remove_vehicle(v)
         rec.forget(gone)
-        kernel.step_to(begin_s + 900)
+        kernel.step_to(begin_s + end_s)
         t = rec.take()
         still = sorted((v, *s) for v, s in rec.current.items())
     done = sorted(zip(t.link.tolist(), t.t_in_s.tolist(), t.t_out_s.tolist(),
@@ -101,6 +104,23 @@ def test_reading_vehicles_only_when_they_can_have_moved_misses_no_traversal(
     slow = sum(1 for link, t_in, t_out, _ in every[0]
                if t_out - t_in > 3 * style_graph.link_time_s(meso=True)[link])  # fmt: skip
     assert slow > 1_000  # queues, not only free flow
+    assert lazy == every
+
+
+def test_reading_by_meso_event_times_holds_for_other_segment_lengths(
+    style_graph, routes, busy
+) -> None:
+    """The kernel counts a link's meso segments to know when a queued vehicle can
+    leave it; with shorter segments (several per link) the traversals are still
+    those read every step."""
+    _, path, _ = routes
+    begin = busy.demand.begin_s
+    options = ("--meso-edgelength", "35")
+    lazy = _traversals(style_graph, path, begin, every_vehicle=False, options=options,
+                       end_s=600.0)  # fmt: skip
+    every = _traversals(style_graph, path, begin, every_vehicle=True, options=options,
+                        end_s=600.0)  # fmt: skip
+    assert len(every[0]) > 10_000
     assert lazy == every
 
 

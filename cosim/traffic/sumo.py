@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import heapq
 import math
 import re
 from collections.abc import Callable, Iterable, Sequence
@@ -249,15 +248,25 @@ class SumoKernel:
         # lane's limit times the vehicle's speed factor, so its road is read again only
         # from then on (`_record`). A taxi on the last link of its route (an idle one,
         # parked) cannot leave it until we give it another route (`_rerouted`), so it is
-        # not read until then. (SUMO meso reports no stop for parked taxis.)
+        # not read until then. (SUMO meso reports no stop for parked taxis.) In meso a
+        # vehicle that could have left its link and has not is read again only once it
+        # can move on: from its next event time, or when the one ahead of it on its
+        # segment is seen leaving (`_wait_for_events`).
         # `read_every_vehicle` reads every vehicle every step (the reference); it is a
         # class attribute so that a test can set it for a whole run.
         self._polled: set[str] = set()  # vehicles whose road is read each step
         self._route_end: dict[str, str] = {}  # taxi -> its route's last link, if only once
         # taxi -> its route's last link: where it parks, so the traversal there holds a stop
         self._route_last: dict[str, str] = {}
-        self._due: list[tuple[float, str]] = []  # heap of (time, vehicle): polled from then
+        # step number (time over the step length) -> vehicles polled from then on
+        self._due: dict[int, list[str]] = {}
+        self._step_number = 0  # of the step last recorded
         self._speed_factor: dict[str, float] = {}
+        self._segment: dict[str, str] = {}  # vehicle -> its meso segment when last read
+        # segment -> its edge, its index on it, and the road a vehicle on it is on
+        self._place: dict[str, tuple[str, int, str]] = {}
+        self._waiting: dict[str, set[str]] = {}  # last segment -> vehicles queued on it
+        self._n_segments = np.zeros(0, np.int64)  # per link, its meso segments
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
         self._step_s = 1.0
 
@@ -336,6 +345,7 @@ class SumoKernel:
         polled, due, factor = self._polled, self._due, self._speed_factor
         if self._fastest_s is None:  # the first step recorded: every vehicle is read
             self._fastest_s = self._fastest_link_s(recorder.link_index)
+            self._step_number = round(now / self._step_s) - 1
             for x in v.getIDList():
                 polled.add(x)
                 factor[x] = v.getSpeedFactor(x)
@@ -346,22 +356,19 @@ class SumoKernel:
             if x in ends:
                 route_end[x] = ends[x][1]
         polled.update(sim.getEndingTeleportIDList())  # a teleport jumps links
-        while due and due[0][0] <= now:
-            polled.add(heapq.heappop(due)[1])
+        number = round(now / self._step_s)
+        for k in range(self._step_number + 1, number + 1):
+            polled.update(due.pop(k, ()))
+        self._step_number = number
+        # A vehicle that leaves its segment lets the one queued behind it move on, this
+        # same step: those waiting there are read now.
+        freed = self._left_segments(sim.getStartingTeleportIDList())
         for x in arrived:
             polled.discard(x)
             factor.pop(x, None)
             route_end.pop(x, None)
-        ids, roads, gone = [], [], []
-        road_of = v.getRoadID
-        for x in polled:
-            try:
-                roads.append(road_of(x))
-            except libsumo.TraCIException:  # removed from the simulation
-                gone.append(x)
-                continue
-            ids.append(x)
-        polled.difference_update(gone)
+        freed |= self._left_segments(arrived)
+        ids, roads = self._read_roads(polled, freed.difference(arrived))
         moved = recorder.observe(now, ids, roads, arrived)
         self._mark_parked(moved)
         # A vehicle seen on a new link entered it after the last step at the earliest.
@@ -376,7 +383,109 @@ class SumoKernel:
             elif state[2]:
                 polled.discard(x)
                 leave_s = now - step_s + self._fastest_s[state[0]] / factor.get(x, 2.0)
-                heapq.heappush(due, (leave_s - 1e-6, x))
+                self._read_from(leave_s, x)
+        if self._meso and len(moved) < len(ids):
+            self._wait_for_events(now, set(ids).difference(x for x, _ in moved))
+
+    def _read_roads(self, polled: set[str], freed: set[str]) -> tuple[list[str], list[str]]:
+        """The roads of the `polled` vehicles and of those `freed` to move on this step
+        (and of those freed by any of them leaving its segment), each read once.
+
+        In meso each vehicle's segment is read, and its road is the segment's."""
+        meso, seg_now, place = self._meso, self._segment, self._place
+        read_of = libsumo.vehicle.getSegmentID if meso else libsumo.vehicle.getRoadID
+        ids: list[str] = []
+        roads: list[str] = []
+        batch, read = polled | freed, set()
+        while batch:
+            gone: list[str] = []
+            changed: list[tuple[str, str]] = []
+            for x in batch:
+                try:
+                    seg = read_of(x)
+                except libsumo.TraCIException:  # removed from the simulation
+                    gone.append(x)
+                    continue
+                if not meso:
+                    road = seg
+                elif (at := place.get(seg)) is not None:
+                    road = at[2]
+                else:  # "edge:index"; "" while teleporting
+                    edge, _, k = seg.rpartition(":")
+                    # On an internal edge (at a junction) the road is `getRoadID`'s: the
+                    # link the junction is entered from, which may have been crossed
+                    # within the step.
+                    road = libsumo.vehicle.getRoadID(x) if edge.startswith(":") else edge
+                    place[seg] = (edge, int(k) if edge else -1, road)
+                ids.append(x)
+                roads.append(road)
+                if seg_now.get(x) != seg:
+                    changed.append((x, seg))
+            polled.difference_update(gone)
+            read |= batch
+            freed = self._left_segments(gone) | self._left_segments(x for x, _ in changed)
+            seg_now.update(changed)
+            batch = freed - read
+        return ids, roads
+
+    def _left_segments(self, vehicles: Iterable[str]) -> set[str]:
+        """The vehicles queued on the segments these vehicles were last seen on (they
+        have left them)."""
+        freed: set[str] = set()
+        seg_now, waiting = self._segment, self._waiting
+        for x in vehicles:
+            seg = seg_now.pop(x, None)
+            if seg is not None and (queued := waiting.pop(seg, None)):
+                queued.discard(x)
+                freed |= queued
+        return freed
+
+    def _wait_for_events(self, now: float, still: set[str]) -> None:
+        """Read these vehicles, still on their link, again only once they can move on.
+
+        Meso moves a vehicle on from its segment only at its event time (libsumo's
+        `getLastActionTime` in meso) or later, if it is blocked then; the move shows
+        one step after that time at the earliest. A vehicle whose event time has
+        passed is queued behind one that has not (SUMO sets a blocked leader's
+        event time anew, and a new leader's when the one ahead leaves). One on its
+        edge's last segment is read again when a vehicle is seen leaving that
+        segment (`_left_segments`): the one ahead of it is read from the step it can
+        move (by its event time, or its link's time at the speed limit from when
+        it entered). One on an earlier segment cannot leave its link before it has
+        driven the segments after it. Nothing but our own commands to a taxi, which
+        read it again (`_rerouted`), brings a vehicle's move forward.
+        """
+        assert self.recorder is not None and self._fastest_s is not None
+        v, polled, step_s = libsumo.vehicle, self._polled, self._step_s
+        index, seg_now, place = self.recorder.link_index, self._segment, self._place
+        for x in still:
+            then_s = v.getLastActionTime(x)
+            if then_s > now - step_s:  # its next event is still to come
+                polled.discard(x)
+                self._read_from(then_s + step_s, x)
+                continue
+            seg = seg_now[x]
+            road, k, _ = place[seg]
+            link = index.get(road)
+            # An internal edge (at a junction) has one segment.
+            n = int(road.startswith(":")) if link is None else int(self._n_segments[link])
+            after = n - 1 - k
+            if after == 0:
+                polled.discard(x)
+                self._waiting.setdefault(seg, set()).add(x)
+            elif after > 0 and link is not None:
+                polled.discard(x)
+                leave_s = (now - step_s
+                           + after * self._fastest_s[link] / n / self._speed_factor.get(x, 2.0))
+                self._read_from(leave_s, x)
+            else:  # not a segment we can count from: read it every step
+                polled.add(x)
+
+    def _read_from(self, t_s: float, vehicle: str) -> None:
+        """Read the vehicle's road again from the first step that ends at `t_s` or later
+        (the next step at the earliest), and not before."""
+        number = max(math.ceil(t_s / self._step_s - 1e-6), self._step_number + 1)
+        self._due.setdefault(number, []).append(vehicle)
 
     def _fastest_link_s(self, link_index: dict[str, int]) -> NDArray[np.float64]:
         """Each link's length over the speed limit of its fastest lane (s), by index."""
@@ -386,6 +495,12 @@ class SumoKernel:
             lanes = [f"{e}_{k}" for k in range(libsumo.edge.getLaneNumber(e))]
             out[i] = lane.getLength(lanes[0]) / max(lane.getMaxSpeed(x) for x in lanes)
         self._step_s = float(libsumo.simulation.getDeltaT())
+        if self._meso:  # as SUMO's MELoop::numSegmentsFor
+            segment_m = float(libsumo.simulation.getOption("meso-edgelength"))
+            lengths = np.zeros(out.size)
+            for e, i in link_index.items():
+                lengths[i] = libsumo.lane.getLength(f"{e}_0")
+            self._n_segments = np.maximum(np.floor(lengths / segment_m + 0.5), 1).astype(np.int64)
         return out
 
     # ------------------------------------------------------------------ fleet
@@ -440,6 +555,7 @@ class SumoKernel:
         """Take a (background) vehicle out of the simulation now."""
         with contextlib.suppress(libsumo.TraCIException):  # gone already
             libsumo.vehicle.remove(vehicle_id)
+        self._polled |= self._left_segments([vehicle_id])  # those queued behind it move on
 
     def new_reservations(self) -> list[Reservation]:
         """The reservations no taxi holds yet (states new and retrieved).
