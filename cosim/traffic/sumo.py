@@ -368,7 +368,7 @@ class SumoKernel:
             factor.pop(x, None)
             route_end.pop(x, None)
         freed |= self._left_segments(arrived)
-        ids, roads = self._read_roads(polled, freed.difference(arrived))
+        ids, roads, same = self._read_roads(polled, freed.difference(arrived))
         moved = recorder.observe(now, ids, roads, arrived)
         self._mark_parked(moved)
         # A vehicle seen on a new link entered it after the last step at the earliest.
@@ -384,18 +384,26 @@ class SumoKernel:
                 polled.discard(x)
                 leave_s = now - step_s + self._fastest_s[state[0]] / factor.get(x, 2.0)
                 self._read_from(leave_s, x)
-        if self._meso and len(moved) < len(ids):
-            self._wait_for_events(now, set(ids).difference(x for x, _ in moved))
+        if self._meso:
+            if len(moved) < len(ids):
+                same += set(ids).difference(x for x, _ in moved)
+            self._wait_for_events(now, same)
 
-    def _read_roads(self, polled: set[str], freed: set[str]) -> tuple[list[str], list[str]]:
-        """The roads of the `polled` vehicles and of those `freed` to move on this step
-        (and of those freed by any of them leaving its segment), each read once.
+    def _read_roads(
+        self, polled: set[str], freed: set[str]
+    ) -> tuple[list[str], list[str], list[str]]:
+        """Reads the `polled` vehicles and those `freed` to move on this step (and those
+        freed by any of them leaving its segment), each once: the vehicles seen first
+        or on another segment (road in micro) than before, their roads, and the
+        vehicles seen where they were (on their road still, which the recorder need
+        not be told).
 
         In meso each vehicle's segment is read, and its road is the segment's."""
         meso, seg_now, place = self._meso, self._segment, self._place
         read_of = libsumo.vehicle.getSegmentID if meso else libsumo.vehicle.getRoadID
         ids: list[str] = []
         roads: list[str] = []
+        same: list[str] = []
         batch, read = polled | freed, set()
         while batch:
             gone: list[str] = []
@@ -417,16 +425,18 @@ class SumoKernel:
                     # within the step.
                     road = libsumo.vehicle.getRoadID(x) if edge.startswith(":") else edge
                     place[seg] = (edge, int(k) if edge else -1, road)
-                ids.append(x)
-                roads.append(road)
                 if seg_now.get(x) != seg:
                     changed.append((x, seg))
+                    ids.append(x)
+                    roads.append(road)
+                else:
+                    same.append(x)
             polled.difference_update(gone)
             read |= batch
             freed = self._left_segments(gone) | self._left_segments(x for x, _ in changed)
             seg_now.update(changed)
             batch = freed - read
-        return ids, roads
+        return ids, roads, same
 
     def _left_segments(self, vehicles: Iterable[str]) -> set[str]:
         """The vehicles queued on the segments these vehicles were last seen on (they
@@ -440,7 +450,7 @@ class SumoKernel:
                 freed |= queued
         return freed
 
-    def _wait_for_events(self, now: float, still: set[str]) -> None:
+    def _wait_for_events(self, now: float, still: Iterable[str]) -> None:
         """Read these vehicles, still on their link, again only once they can move on.
 
         Meso moves a vehicle on from its segment only at its event time (libsumo's
@@ -458,11 +468,14 @@ class SumoKernel:
         assert self.recorder is not None and self._fastest_s is not None
         v, polled, step_s = libsumo.vehicle, self._polled, self._step_s
         index, seg_now, place = self.recorder.link_index, self._segment, self._place
+        due, first = self._due, self._step_number + 1
         for x in still:
             then_s = v.getLastActionTime(x)
             if then_s > now - step_s:  # its next event is still to come
                 polled.discard(x)
-                self._read_from(then_s + step_s, x)
+                # `_read_from(then_s + step_s, x)`, inlined: this is most of the calls
+                number = max(math.ceil(then_s / step_s + 1.0 - 1e-6), first)
+                due.setdefault(number, []).append(x)
                 continue
             seg = seg_now[x]
             road, k, _ = place[seg]
