@@ -478,10 +478,10 @@ class SumoKernel:
                 due.setdefault(number, []).append(x)
                 continue
             seg = seg_now[x]
-            road, k, _ = place[seg]
-            link = index.get(road)
+            edge, k, _ = place[seg]
+            link = index.get(edge)
             # An internal edge (at a junction) has one segment.
-            n = int(road.startswith(":")) if link is None else int(self._n_segments[link])
+            n = int(edge.startswith(":")) if link is None else int(self._n_segments[link])
             after = n - 1 - k
             if after == 0:
                 polled.discard(x)
@@ -508,7 +508,9 @@ class SumoKernel:
             lanes = [f"{e}_{k}" for k in range(libsumo.edge.getLaneNumber(e))]
             out[i] = lane.getLength(lanes[0]) / max(lane.getMaxSpeed(x) for x in lanes)
         self._step_s = float(libsumo.simulation.getDeltaT())
-        if self._meso:  # as SUMO's MELoop::numSegmentsFor
+        # As SUMO's MELoop::numSegmentsFor. A wrong count costs reads, not traversals: a
+        # queued vehicle waits on the segment it is read on, whichever that is.
+        if self._meso:
             segment_m = float(libsumo.simulation.getOption("meso-edgelength"))
             lengths = np.zeros(out.size)
             for e, i in link_index.items():
