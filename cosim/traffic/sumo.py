@@ -504,18 +504,17 @@ class SumoKernel:
         """Each link's length over the speed limit of its fastest lane (s), by index."""
         lane = libsumo.lane
         out = np.zeros(max(link_index.values(), default=-1) + 1)
+        # A wrong segment count costs reads, not traversals: a queued vehicle waits on the
+        # segment it is read on, whichever that is.
+        self._n_segments = np.ones(out.size, np.int64)
+        segment_m = (float(libsumo.simulation.getOption("meso-edgelength")) if self._meso
+                     else math.inf)  # fmt: skip
         for e, i in link_index.items():
             lanes = [f"{e}_{k}" for k in range(libsumo.edge.getLaneNumber(e))]
-            out[i] = lane.getLength(lanes[0]) / max(lane.getMaxSpeed(x) for x in lanes)
+            length_m = lane.getLength(lanes[0])
+            out[i] = length_m / max(lane.getMaxSpeed(x) for x in lanes)
+            self._n_segments[i] = _segment_count(length_m, segment_m)
         self._step_s = float(libsumo.simulation.getDeltaT())
-        # As SUMO's MELoop::numSegmentsFor. A wrong count costs reads, not traversals: a
-        # queued vehicle waits on the segment it is read on, whichever that is.
-        if self._meso:
-            segment_m = float(libsumo.simulation.getOption("meso-edgelength"))
-            lengths = np.zeros(out.size)
-            for e, i in link_index.items():
-                lengths[i] = libsumo.lane.getLength(f"{e}_0")
-            self._n_segments = np.maximum(np.floor(lengths / segment_m + 0.5), 1).astype(np.int64)
         return out
 
     # ------------------------------------------------------------------ fleet
@@ -963,7 +962,13 @@ def _segments(edge: str) -> tuple[float, int]:
     """The length of `edge` and its number of meso segments (SUMO splits an edge into
     round(length / 98 m) equal segments, at least one)."""
     length = float(libsumo.lane.getLength(f"{edge}_0"))
-    return length, max(1, int(length / MESO_SEGMENT_M + 0.5))
+    return length, _segment_count(length, MESO_SEGMENT_M)
+
+
+def _segment_count(length_m: float, segment_m: float) -> int:
+    """How many meso segments SUMO splits an edge into (as its MELoop::numSegmentsFor:
+    the length over the segment length, rounded, and at least one)."""
+    return max(1, int(length_m / segment_m + 0.5))
 
 
 def _pairs(options: Sequence[str]) -> dict[str, str]:
