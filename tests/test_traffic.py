@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import sumolib
 
 from cosim.config import load_config
 from cosim.demand.synthetic import generate_trips
+from cosim.network.netconvert import sumo_binary
 from cosim.traffic.background import count_vehicles, routed_background
 from cosim.traffic.run import run_background
 from cosim.traffic.speeds import MIN_SPEED_MPS, SpeedSampler
@@ -121,6 +126,50 @@ def test_reading_by_meso_event_times_holds_for_other_segment_lengths(
     every = _traversals(style_graph, path, begin, every_vehicle=True, options=options,
                         end_s=600.0)  # fmt: skip
     assert len(every[0]) > 10_000
+    assert lazy == every
+
+
+def test_reading_by_meso_event_times_misses_nothing_on_a_random_network(
+    tmp_path: Path,
+) -> None:
+    """Another network than ours, with lights at its junctions, links of one to
+    several segments and of one or two lanes, loaded until it queues: the lazy
+    reads record what reading every vehicle every step does."""
+    import sumo
+
+    net = tmp_path / "rand.net.xml"
+    subprocess.run([str(sumo_binary("netgenerate")), "--rand", "--rand.iterations", "120",
+                    "--seed", "11", "--rand.min-distance", "60", "--rand.max-distance", "400",
+                    "--default.lanenumber", "2", "--random-lanenumber", "--random-priority",
+                    "--tls.guess", "--default.speed", "16.7",
+                    "--output-file", str(net)], check=True, capture_output=True)  # fmt: skip
+    trips = tmp_path / "trips.xml"
+    home = Path(sumo.SUMO_HOME)
+    subprocess.run([sys.executable, str(home / "tools" / "randomTrips.py"), "-n", str(net),
+                    "-b", "0", "-e", "600", "-p", "0.15", "--seed", "5", "--min-distance", "300",
+                    "-o", str(trips)], check=True, capture_output=True,
+                   env={**os.environ, "SUMO_HOME": str(home)}, cwd=tmp_path)  # fmt: skip
+    edges = sumolib.net.readNet(str(net)).getEdges()
+    links = [e.getID() for e in edges]
+    free_s = np.array([e.getLength() / e.getSpeed() for e in edges])
+
+    def traversals(every_vehicle: bool) -> tuple[list, list]:
+        index = {lid: i for i, lid in enumerate(links)}
+        kernel = SumoKernel(net, links, route_files=[trips], begin_s=0.0, end_s=900.0,
+                            seed=3)  # fmt: skip
+        kernel.read_every_vehicle = every_vehicle
+        kernel.recorder = rec = TraversalRecorder(index, {})
+        with kernel:
+            kernel.step_to(900.0)
+            t = rec.take()
+            still = sorted((v, *state) for v, state in rec.current.items())
+        return sorted(zip(t.link.tolist(), t.t_in_s.tolist(), t.t_out_s.tolist(),
+                          t.next_link.tolist(), strict=True)), still  # fmt: skip
+
+    lazy, every = traversals(False), traversals(True)
+    assert len(every[0]) > 10_000
+    slow = sum(1 for link, t_in, t_out, _ in every[0] if t_out - t_in > 3 * free_s[link] + 2)
+    assert slow > 1_000  # queues, not only free flow
     assert lazy == every
 
 
