@@ -399,7 +399,7 @@ class SumoKernel:
         not be told).
 
         In meso each vehicle's segment is read, and its road is the segment's."""
-        meso, seg_now, place = self._meso, self._segment, self._place
+        meso, seg_now, place, waiting = self._meso, self._segment, self._place, self._waiting
         read_of = libsumo.vehicle.getSegmentID if meso else libsumo.vehicle.getRoadID
         ids: list[str] = []
         roads: list[str] = []
@@ -408,6 +408,7 @@ class SumoKernel:
         while batch:
             gone: list[str] = []
             changed: list[tuple[str, str]] = []
+            left: list[str] = []  # those gone from a segment where others wait
             for x in batch:
                 try:
                     seg = read_of(x)
@@ -425,15 +426,17 @@ class SumoKernel:
                     # within the step.
                     road = libsumo.vehicle.getRoadID(x) if edge.startswith(":") else edge
                     place[seg] = (edge, int(k) if edge else -1, road)
-                if seg_now.get(x) != seg:
+                if (was := seg_now.get(x)) != seg:
                     changed.append((x, seg))
                     ids.append(x)
                     roads.append(road)
+                    if was in waiting:
+                        left.append(x)
                 else:
                     same.append(x)
             polled.difference_update(gone)
             read |= batch
-            freed = self._left_segments(gone) | self._left_segments(x for x, _ in changed)
+            freed = self._left_segments(gone) | self._left_segments(left)
             seg_now.update(changed)
             batch = freed - read
         return ids, roads, same
