@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import libsumo
 import numpy as np
 import pytest
 import sumolib
@@ -171,6 +172,42 @@ def test_reading_by_meso_event_times_misses_nothing_on_a_random_network(
     slow = sum(1 for link, t_in, t_out, _ in every[0] if t_out - t_in > 3 * free_s[link] + 2)
     assert slow > 1_000  # queues, not only free flow
     assert lazy == every
+
+
+@pytest.mark.parametrize("segment_m", [None, 35.0])
+def test_the_kernel_counts_the_segments_sumo_drives(tmp_path: Path, segment_m) -> None:
+    """Each link's meso segments, as the kernel counts them (at SUMO's default length
+    and at one the caller gives), are those SUMO reports under the vehicles."""
+    net = tmp_path / "grid.net.xml"
+    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "4",
+                    "--grid.x-length", "260", "--grid.y-length", "130",
+                    "--default.speed", "13.9", "--output-file", str(net)],
+                   check=True, capture_output=True)  # fmt: skip
+    edges = sumolib.net.readNet(str(net)).getEdges()
+    links = [e.getID() for e in edges]
+    flows = "".join(f'<flow id="f{k}" begin="0" end="120" period="20" from="{e.getID()}" '
+                    f'to="{e.getID()}"/>' for k, e in enumerate(edges))  # fmt: skip
+    routes = tmp_path / "flows.rou.xml"
+    routes.write_text(f"<routes>{flows}</routes>")
+    options = () if segment_m is None else ("--meso-edgelength", repr(segment_m))
+    kernel = SumoKernel(net, links, route_files=[routes], begin_s=0.0, end_s=300.0,
+                        extra_options=options)  # fmt: skip
+    kernel.recorder = TraversalRecorder({lid: i for i, lid in enumerate(links)}, {})
+    seen: dict[str, int] = {}  # link -> its segments SUMO reported under vehicles
+    with kernel:
+        for t in range(1, 300):
+            kernel.step_to(float(t))
+            for x in libsumo.vehicle.getIDList():
+                edge, _, k = libsumo.vehicle.getSegmentID(x).rpartition(":")
+                if edge in kernel.recorder.link_index:
+                    seen[edge] = max(seen.get(edge, 0), int(k) + 1)
+        counted = {e: kernel._segments(e)[1] for e in links}
+        lengths = {e: kernel.segment_m(e) for e in links}
+    assert set(seen) == set(links)
+    assert counted == seen
+    assert len(set(seen.values())) > 1  # links of several counts, not one
+    for e in edges:  # the segment length is the link's over its count
+        assert lengths[e.getID()] == pytest.approx(e.getLength() / seen[e.getID()])
 
 
 def test_empty_roads_at_scale_zero(style_graph, routes) -> None:

@@ -268,6 +268,7 @@ class SumoKernel:
         self._waiting: dict[str, set[str]] = {}  # last segment -> vehicles queued on it
         self._n_segments = np.zeros(0, np.int64)  # per link, its meso segments
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
+        self._segment_len_m = MESO_SEGMENT_M  # SUMO's own, read at `start`
         self._step_s = 1.0
 
     @property
@@ -284,6 +285,9 @@ class SumoKernel:
             raise CosimError(f"SUMO refused to start: {exc}") from exc
         SumoKernel._active = self
         self._started = True
+        # The meso segment length SUMO was given (the caller may set it).
+        if self._meso:
+            self._segment_len_m = float(libsumo.simulation.getOption("meso-edgelength"))
         return self
 
     def close(self) -> None:
@@ -510,8 +514,7 @@ class SumoKernel:
         # A wrong segment count costs reads, not traversals: a queued vehicle waits on the
         # segment it is read on, whichever that is.
         self._n_segments = np.ones(out.size, np.int64)
-        segment_m = (float(libsumo.simulation.getOption("meso-edgelength")) if self._meso
-                     else math.inf)  # fmt: skip
+        segment_m = self._segment_len_m if self._meso else math.inf
         for e, i in link_index.items():
             lanes = [f"{e}_{k}" for k in range(libsumo.edge.getLaneNumber(e))]
             length_m = lane.getLength(lanes[0])
@@ -652,7 +655,7 @@ class SumoKernel:
 
     def segment_m(self, edge: str) -> float:
         """The length of the meso segments of `edge`."""
-        length, n = _segments(edge)
+        length, n = self._segments(edge)
         return length / n
 
     def next_stop(self, taxi_id: str) -> tuple[str | None, bool]:
@@ -860,10 +863,16 @@ class SumoKernel:
             first.end_m < then.end_m
         ) and self._segment_of(then.edge, then.end_m) == self._segment_of(first.edge, first.end_m)
 
+    def _segments(self, edge: str) -> tuple[float, int]:
+        """The length of `edge` and its number of meso segments (SUMO splits an edge into
+        round(length / its segment length) equal segments, at least one)."""
+        length = float(libsumo.lane.getLength(f"{edge}_0"))
+        return length, _segment_count(length, self._segment_len_m)
+
     def _segment_of(self, edge: str, pos_m: float) -> int:
         """The index of the meso segment of `edge` that holds a stop ending at `pos_m`
         (SUMO's `MELoop::getSegmentForEdge`: the first segment reaching that far)."""
-        length, n = _segments(edge)
+        length, n = self._segments(edge)
         return min(n - 1, max(0, math.ceil(pos_m / (length / n)) - 1))
 
     def advance(
@@ -959,13 +968,6 @@ class SumoKernel:
         speeds = np.fromiter((edge.getLastStepMeanSpeed(e) for e in self.link_ids), np.float64)
         counts = np.fromiter((edge.getLastStepVehicleNumber(e) for e in self.link_ids), np.int64)
         return speeds, counts
-
-
-def _segments(edge: str) -> tuple[float, int]:
-    """The length of `edge` and its number of meso segments (SUMO splits an edge into
-    round(length / 98 m) equal segments, at least one)."""
-    length = float(libsumo.lane.getLength(f"{edge}_0"))
-    return length, _segment_count(length, MESO_SEGMENT_M)
 
 
 def _segment_count(length_m: float, segment_m: float) -> int:
