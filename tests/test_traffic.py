@@ -73,12 +73,11 @@ def test_loaded_links_slow_down(style_graph, routes, busy) -> None:
 
 
 def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
-                options: tuple[str, ...] = (), end_s: float = 900.0) -> list:
-    """Heavy traffic from `begin_s` to `end_s` after it, five vehicles removed after
-    300 s."""
+                options: tuple[str, ...] = (), duration_s: float = 900.0) -> list:
+    """`duration_s` of heavy traffic from `begin_s`, five vehicles removed after 300 s."""
     index = {lid: i for i, lid in enumerate(style_graph.link_ids)}
     kernel = SumoKernel(NET, style_graph.link_ids, route_files=[path], begin_s=begin_s,
-                        end_s=begin_s + end_s, scale=1.0, seed=0,
+                        end_s=begin_s + duration_s, scale=1.0, seed=0,
                         extra_options=options)  # fmt: skip
     kernel.read_every_vehicle = every_vehicle
     kernel.recorder = rec = TraversalRecorder(index, {})
@@ -88,7 +87,7 @@ def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
         for v in gone:
             kernel.remove_vehicle(v)
         rec.forget(gone)
-        kernel.step_to(begin_s + end_s)
+        kernel.step_to(begin_s + duration_s)
         t = rec.take()
         still = sorted((v, *s) for v, s in rec.current.items())
     done = sorted(zip(t.link.tolist(), t.t_in_s.tolist(), t.t_out_s.tolist(),
@@ -123,9 +122,9 @@ def test_reading_by_meso_event_times_holds_for_other_segment_lengths(
     begin = busy.demand.begin_s
     options = ("--meso-edgelength", "35")
     lazy = _traversals(style_graph, path, begin, every_vehicle=False, options=options,
-                       end_s=600.0)  # fmt: skip
+                       duration_s=600.0)  # fmt: skip
     every = _traversals(style_graph, path, begin, every_vehicle=True, options=options,
-                        end_s=600.0)  # fmt: skip
+                        duration_s=600.0)  # fmt: skip
     assert len(every[0]) > 10_000
     assert lazy == every
 

@@ -508,7 +508,8 @@ class SumoKernel:
         self._due.setdefault(number, []).append(vehicle)
 
     def _fastest_link_s(self, link_index: dict[str, int]) -> NDArray[np.float64]:
-        """Each link's length over the speed limit of its fastest lane (s), by index."""
+        """Each link's length over the speed limit of its fastest lane (s), by index; counts
+        each link's meso segments on the way."""
         lane = libsumo.lane
         out = np.zeros(max(link_index.values(), default=-1) + 1)
         # A wrong segment count costs reads, not traversals: a queued vehicle waits on the
