@@ -451,3 +451,43 @@ def test_parked_taxis_left_unread_until_rerouted_miss_no_traversal(
     assert len(rows[True]) > 1_000 and taxi_rows
     assert rows[False] == rows[True]
     assert taxi_reads[False] < 0.5 * taxi_reads[True]
+
+
+def test_sumo_stepping_on_its_own_thread_changes_nothing(
+    small_town: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SUMO takes its steps on a thread of its own while the kernel settles what it read
+    the step before: the same traversals and the same events as stepping in the loop's
+    own thread, and the thread was used."""
+    from cosim.traffic import sumo
+    from cosim.traffic.traversals import TRAVERSALS_FILE
+
+    assert sumo._native_step() is not None  # libsumo's step without the GIL
+    took = [0]
+    native_in_step = sumo.SumoKernel._native_in_step
+
+    def counted(kernel: sumo.SumoKernel) -> None:
+        took[0] += 1
+        native_in_step(kernel)
+
+    monkeypatch.setattr(sumo.SumoKernel, "_native_in_step", counted)
+    rows, events = {}, {}
+    for aside in (False, True):
+        monkeypatch.setattr(sumo.SumoKernel, "step_aside", aside)
+        out = tmp_path / str(aside)
+        assert EpochLoop(town_config(small_town), out, progress=False).run() == "complete"
+        if not aside:
+            assert took[0] == 0
+        with gzip.open(out / TRAVERSALS_FILE, "rt") as stream:
+            rows[aside] = sorted(stream.read().splitlines()[1:])
+        lines = []
+        for line in (out / "events.jsonl").read_text().splitlines():
+            event = json.loads(line)
+            for timing in ("wall_s", "ilp_s", "total_s"):  # the machine's, not the run's
+                event.pop(timing, None)
+            lines.append(json.dumps(event, sort_keys=True))
+        events[aside] = sorted(lines)
+    assert took[0] > 500  # most of the run's steps (over 1,000)
+    assert len(rows[True]) > 1_000 and rows[True] == rows[False]
+    served = sum('"pickup"' in e for e in events[True])
+    assert served > 20 and events[True] == events[False]
