@@ -20,13 +20,10 @@ has removed must never be read.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import functools
 import math
 import re
-import threading
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -115,18 +112,6 @@ def fleet_run_options(
         "--personinfo-output", str(out_dir / "personinfo.xml"),
         *extra,
     ]  # fmt: skip
-
-
-@dataclass(frozen=True)
-class _Read:
-    """What `SumoKernel._record` read in one step, for `SumoKernel._settle`."""
-
-    t_s: float
-    vehicles: Sequence[str]
-    segments: Sequence[str]  # each vehicle's meso segment (its road in micro, or if every)
-    then_s: Sequence[float]  # each vehicle's event time (meso)
-    arrived: Sequence[str]
-    every: bool  # read_every_vehicle: every vehicle's road
 
 
 @dataclass(frozen=True)
@@ -220,9 +205,6 @@ class SumoKernel:
 
     _active: SumoKernel | None = None
     read_every_vehicle = False  # see __init__
-    # Whether SUMO takes its steps on a thread of its own where it can (`_step`); a class
-    # attribute, so that a test can turn it off for a whole run.
-    step_aside = True
     # Whether leaving the kernel on an error closes SUMO. SUMO's clean-up can crash
     # (with customers in taxis, docs/sumo-notes.md) and would hide the error; the
     # supervised child, which dies after reporting the error anyway, turns this off.
@@ -288,13 +270,6 @@ class SumoKernel:
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
         self._segment_len_m = MESO_SEGMENT_M  # SUMO's own, read at `start`
         self._step_s = 1.0
-        # What the last recorded step read, for `_settle` (None once settled).
-        self._later: _Read | None = None
-        self._marks: list[str] = []  # taxis that stopped on their link, for `_settle`
-        # The thread that runs SUMO's steps (`_step`), while SUMO runs; None: this one.
-        self._stepper: ThreadPoolExecutor | None = None
-        self._native = _native_step()
-        self._in_step = threading.Event()  # set by the step thread as it calls the step
 
     @property
     def command(self) -> list[str]:
@@ -310,24 +285,16 @@ class SumoKernel:
             raise CosimError(f"SUMO refused to start: {exc}") from exc
         SumoKernel._active = self
         self._started = True
-        if self._native is not None and self.step_aside:
-            self._stepper = ThreadPoolExecutor(1, thread_name_prefix="sumo-step")
         # The meso segment length SUMO was given (the caller may set it).
         if self._meso:
             self._segment_len_m = float(libsumo.simulation.getOption("meso-edgelength"))
         return self
 
     def close(self) -> None:
-        self._stop_stepper()
         if self._started:
             libsumo.close()
             self._started = False
             SumoKernel._active = None
-
-    def _stop_stepper(self) -> None:
-        if self._stepper is not None:
-            self._stepper.shutdown()
-            self._stepper = None
 
     def __enter__(self) -> SumoKernel:
         return self.start()
@@ -339,7 +306,6 @@ class SumoKernel:
         tb: TracebackType | None,
     ) -> None:
         if exc is not None and not SumoKernel.close_after_error:
-            self._stop_stepper()
             self._started = False
             SumoKernel._active = None
             return
@@ -357,39 +323,12 @@ class SumoKernel:
         """Advance one second at a time up to `t_s`, counting insertions and teleports."""
         sim = libsumo.simulation
         while sim.getTime() < t_s - 1e-9:
-            self._step()
+            libsumo.simulationStep()
             self._count()
             self._record(sim.getTime(), sim.getArrivedIDList())
-        self._settle()
-
-    def _step(self) -> None:
-        """One simulation step. The bookkeeping of the step before (`_settle`) is pure
-        Python: where libsumo's step can be called without holding the GIL
-        (`_native_step`), it runs while SUMO computes this step on another thread."""
-        if self._stepper is None or self._native is None or self._later is None:
-            libsumo.simulationStep()
-            self._settle()
-            return
-        step = self._stepper.submit(self._native_in_step)
-        try:
-            # The step thread needs the GIL to begin the call: this thread, waiting for it
-            # to begin, lets it have the GIL (else it might wait the switch interval, 5 ms).
-            self._in_step.wait()
-            self._settle()
-        finally:  # SUMO is never left running when this thread goes on
-            step.result()
-            self._in_step.clear()
-
-    def _native_in_step(self) -> None:
-        """On the step thread: says the step has begun, and takes it."""
-        self._in_step.set()
-        assert self._native is not None
-        self._native(0.0)  # 0: one step
 
     def _record(self, now: float, arrived: Sequence[str]) -> None:
-        """Read the roads of the vehicles that may have changed link this step; the
-        recorder is given them, and when to read each again is worked out, in
-        `_settle` (which needs no SUMO: it may run while SUMO takes the next step)."""
+        """Give the recorder the roads of the vehicles that may have changed link."""
         recorder = self.recorder
         if recorder is None:
             return
@@ -404,7 +343,8 @@ class SumoKernel:
             route_last.pop(x, None)
         if self.read_every_vehicle:
             ids = v.getIDList()
-            self._later = _Read(now, ids, [v.getRoadID(x) for x in ids], [], arrived, True)
+            self._mark_parked(recorder.observe(now, ids, [v.getRoadID(x) for x in ids],
+                                               arrived))  # fmt: skip
             return
         polled, due, factor = self._polled, self._due, self._speed_factor
         if self._fastest_s is None:  # the first step recorded: every vehicle is read
@@ -432,52 +372,9 @@ class SumoKernel:
             factor.pop(x, None)
             route_end.pop(x, None)
         freed |= self._left_segments(arrived)
-        got, segments = self._read_roads(polled, freed.difference(arrived))
-        # Event times are read for every vehicle read: which of them are still on their
-        # link is for the recorder to say, in `_settle`.
-        then_s = [v.getLastActionTime(x) for x in got] if self._meso else []
-        self._later = _Read(now, got, segments, then_s, arrived, False)
-
-    def _settle(self) -> None:
-        """Settle the step last recorded (`_record`): give the recorder the roads read,
-        mark the taxis that stopped (`_stopped`), and work out when to read each
-        vehicle again. Pure Python over what was read, so it may run while SUMO takes
-        the next step (`_step`)."""
-        read, self._later = self._later, None
-        marks, self._marks = self._marks, []
-        if read is None:
-            return
-        recorder = self.recorder
-        assert recorder is not None
-        if read.every:
-            self._mark_parked(recorder.observe(read.t_s, read.vehicles, read.segments,
-                                               read.arrived))  # fmt: skip
-            for taxi in marks:
-                recorder.mark_stopped(taxi)
-            return
-        assert self._fastest_s is not None
-        meso, seg_now, place = self._meso, self._segment, self._place
-        ids: list[str] = []  # seen first, or on another segment (road in micro)
-        roads: list[str] = []
-        ids_then: list[float] = []
-        same: list[str] = []  # seen where they were
-        same_then: list[float] = []
-        times_s = read.then_s if meso else [0.0] * len(read.vehicles)
-        for x, seg, then_s in zip(read.vehicles, read.segments, times_s, strict=True):
-            if seg_now.get(x) != seg:
-                seg_now[x] = seg
-                ids.append(x)
-                roads.append(place[seg][2] if meso else seg)
-                ids_then.append(then_s)
-            else:
-                same.append(x)
-                same_then.append(then_s)
-        now = read.t_s
-        moved = recorder.observe(now, ids, roads, read.arrived)
+        ids, roads, same = self._read_roads(polled, freed.difference(arrived))
+        moved = recorder.observe(now, ids, roads, arrived)
         self._mark_parked(moved)
-        for taxi in marks:
-            recorder.mark_stopped(taxi)
-        polled, factor, route_end = self._polled, self._speed_factor, self._route_end
         # A vehicle seen on a new link entered it after the last step at the earliest.
         step_s = self._step_s
         current = recorder.current
@@ -491,27 +388,30 @@ class SumoKernel:
                 polled.discard(x)
                 leave_s = now - step_s + self._fastest_s[state[0]] / factor.get(x, 2.0)
                 self._read_from(leave_s, x)
-        if meso:
-            if len(moved) < len(ids):  # on another segment of the same link
-                on_link = {x for x, _ in moved}
-                for x, then_s in zip(ids, ids_then, strict=True):
-                    if x not in on_link:
-                        same.append(x)
-                        same_then.append(then_s)
-            self._wait_for_events(now, same, same_then)
+        if self._meso:
+            if len(moved) < len(ids):
+                same += set(ids).difference(x for x, _ in moved)
+            self._wait_for_events(now, same)
 
-    def _read_roads(self, polled: set[str], freed: set[str]) -> tuple[list[str], list[str]]:
+    def _read_roads(
+        self, polled: set[str], freed: set[str]
+    ) -> tuple[list[str], list[str], list[str]]:
         """Reads the `polled` vehicles and those `freed` to move on this step (and those
-        freed by any of them leaving its segment), each once: the vehicles read and
-        their segments (roads in micro). Each segment's edge and road are kept in
-        `_place`; `_settle` takes the vehicles' segments as read."""
+        freed by any of them leaving its segment), each once: the vehicles seen first
+        or on another segment (road in micro) than before, their roads, and the
+        vehicles seen where they were (on their road still, which the recorder need
+        not be told).
+
+        In meso each vehicle's segment is read, and its road is the segment's."""
         meso, seg_now, place, waiting = self._meso, self._segment, self._place, self._waiting
         read_of = libsumo.vehicle.getSegmentID if meso else libsumo.vehicle.getRoadID
-        got: list[str] = []
-        segments: list[str] = []
+        ids: list[str] = []
+        roads: list[str] = []
+        same: list[str] = []
         batch, read = polled | freed, set()
         while batch:
             gone: list[str] = []
+            changed: list[tuple[str, str]] = []
             left: list[str] = []  # those gone from a segment where others wait
             for x in batch:
                 try:
@@ -519,22 +419,31 @@ class SumoKernel:
                 except libsumo.TraCIException:  # removed from the simulation
                     gone.append(x)
                     continue
-                got.append(x)
-                segments.append(seg)
-                if meso and seg not in place:  # "edge:index"; "" while teleporting
+                if not meso:
+                    road = seg
+                elif (at := place.get(seg)) is not None:
+                    road = at[2]
+                else:  # "edge:index"; "" while teleporting
                     edge, _, k = seg.rpartition(":")
                     # On an internal edge (at a junction) the road is `getRoadID`'s: the
                     # link the junction is entered from, which may have been crossed
                     # within the step.
                     road = libsumo.vehicle.getRoadID(x) if edge.startswith(":") else edge
                     place[seg] = (edge, int(k) if edge else -1, road)
-                if (was := seg_now.get(x)) != seg and was in waiting:
-                    left.append(x)
+                if (was := seg_now.get(x)) != seg:
+                    changed.append((x, seg))
+                    ids.append(x)
+                    roads.append(road)
+                    if was in waiting:
+                        left.append(x)
+                else:
+                    same.append(x)
             polled.difference_update(gone)
             read |= batch
             freed = self._left_segments(gone) | self._left_segments(left)
+            seg_now.update(changed)
             batch = freed - read
-        return got, segments
+        return ids, roads, same
 
     def _left_segments(self, vehicles: Iterable[str]) -> set[str]:
         """The vehicles queued on the segments these vehicles were last seen on (they
@@ -548,10 +457,8 @@ class SumoKernel:
                 freed |= queued
         return freed
 
-    def _wait_for_events(self, now: float, still: Sequence[str],
-                         then_s: Sequence[float]) -> None:  # fmt: skip
-        """Read these vehicles, still on their link, again only once they can move on;
-        `then_s` are their event times, read at `now`.
+    def _wait_for_events(self, now: float, still: Iterable[str]) -> None:
+        """Read these vehicles, still on their link, again only once they can move on.
 
         Meso moves a vehicle on from its segment only at its event time (libsumo's
         `getLastActionTime` in meso) or later, if it is blocked then; the move shows
@@ -566,14 +473,15 @@ class SumoKernel:
         read it again (`_rerouted`), brings a vehicle's move forward.
         """
         assert self.recorder is not None and self._fastest_s is not None
-        polled, step_s = self._polled, self._step_s
+        v, polled, step_s = libsumo.vehicle, self._polled, self._step_s
         index, seg_now, place = self.recorder.link_index, self._segment, self._place
         due, first = self._due, self._step_number + 1
-        for x, event_s in zip(still, then_s, strict=True):
-            if event_s > now - step_s:  # its next event is still to come
+        for x in still:
+            then_s = v.getLastActionTime(x)
+            if then_s > now - step_s:  # its next event is still to come
                 polled.discard(x)
-                # `_read_from(event_s + step_s, x)`, inlined: this is most of the calls
-                number = max(math.ceil(event_s / step_s + 1.0 - 1e-6), first)
+                # `_read_from(then_s + step_s, x)`, inlined: this is most of the calls
+                number = max(math.ceil(then_s / step_s + 1.0 - 1e-6), first)
                 due.setdefault(number, []).append(x)
                 continue
             seg = seg_now[x]
@@ -985,7 +893,7 @@ class SumoKernel:
         sim = libsumo.simulation
         events: list[StepEvent] = []
         while sim.getTime() < t_s - 1e-9 and not stop():
-            self._step()
+            libsumo.simulationStep()
             now = sim.getTime()
             self._count()
             # A customer picked up and set down within this one step has left SUMO before
@@ -1012,7 +920,7 @@ class SumoKernel:
             stopping.update(riding[p] for p in arrived_persons if p in riding)
             self._stopped(stopping)
             self._record(now, arrived)
-            self._marks.extend(x for x in stopping if x)  # marked again, once recorded
+            self._stopped(stopping)
             for person in arrived_persons:
                 self._present.discard(person)
                 if person in riding:
@@ -1021,7 +929,7 @@ class SumoKernel:
             for taxi in sim.getStartingTeleportIDList():
                 if taxi in self.fleet:
                     events.append(StepEvent(now, "teleport", "", taxi, self._odo(taxi)))
-                    self._marks.append(taxi)  # its time on the link is not the link's
+                    self._stopped([taxi])  # its time on the link is not the link's
             for taxi in arrived:
                 if taxi in self.fleet:
                     self.fleet.discard(taxi)
@@ -1029,7 +937,6 @@ class SumoKernel:
                     for person in [p for p, tx in riding.items() if tx == taxi]:
                         del riding[person]
                         self._present.discard(person)
-        self._settle()
         return events
 
     def _stopped(self, taxi_ids: Iterable[str]) -> None:
@@ -1062,23 +969,6 @@ class SumoKernel:
         speeds = np.fromiter((edge.getLastStepMeanSpeed(e) for e in self.link_ids), np.float64)
         counts = np.fromiter((edge.getLastStepVehicleNumber(e) for e in self.link_ids), np.int64)
         return speeds, counts
-
-
-@functools.cache
-def _native_step() -> Callable[[float], None] | None:
-    """libsumo's `Simulation::step` called through ctypes, which releases the GIL for
-    the call (the SWIG wrapper holds it); None where the library does not export it.
-
-    A C++ exception thrown in the step cannot pass through ctypes and ends the process
-    (SIGABRT): with the SWIG wrapper it would have ended the run as an error."""
-    try:
-        library = ctypes.CDLL(libsumo._libsumo.__file__)
-        step = library["_ZN7libsumo10Simulation4stepEd"]  # libsumo::Simulation::step(double)
-    except (AttributeError, OSError):
-        return None
-    step.argtypes = [ctypes.c_double]
-    step.restype = None
-    return step
 
 
 def _segment_count(length_m: float, segment_m: float) -> int:
