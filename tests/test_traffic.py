@@ -112,6 +112,43 @@ def test_reading_vehicles_only_when_they_can_have_moved_misses_no_traversal(
     assert lazy == every
 
 
+def test_link_states_read_where_the_recorder_has_vehicles_are_those_of_every_link(
+    style_graph, routes, busy, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With a recorder, the kernel reads the states of the links it has vehicles on
+    (and those never yet read empty): every 30 s of heavy traffic, with queues, the
+    same speeds and counts as reading every link, from fewer reads."""
+    _, path, _ = routes
+    begin = busy.demand.begin_s
+    ids = style_graph.link_ids
+    kernel = SumoKernel(NET, ids, route_files=[path], begin_s=begin, end_s=begin + 900,
+                        scale=1.0, seed=0)  # fmt: skip
+    kernel.recorder = TraversalRecorder({lid: i for i, lid in enumerate(ids)}, {})
+    speed_of = libsumo.edge.getLastStepMeanSpeed
+    reads = [0]
+
+    def counted(edge: str) -> float:
+        reads[0] += 1
+        return speed_of(edge)
+
+    monkeypatch.setattr(libsumo.edge, "getLastStepMeanSpeed", counted)
+    read_per_epoch, busiest = [], 0
+    with kernel:
+        for t in range(30, 901, 30):
+            kernel.step_to(begin + t)
+            reads[0] = 0
+            speeds, counts = kernel.link_states()
+            read_per_epoch.append(reads[0])
+            every_mps = np.array([speed_of(e) for e in ids])
+            every_n = np.array([libsumo.edge.getLastStepVehicleNumber(e) for e in ids])
+            assert np.array_equal(speeds, every_mps), t
+            assert np.array_equal(counts, every_n), t
+            busiest = max(busiest, int(every_n.sum()))
+    assert busiest > 1_000
+    assert read_per_epoch[0] == len(ids)  # the first time: every link
+    assert max(read_per_epoch[1:]) < 0.9 * len(ids)
+
+
 def test_reading_by_meso_event_times_holds_for_other_segment_lengths(
     style_graph, routes, busy
 ) -> None:

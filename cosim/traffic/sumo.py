@@ -270,6 +270,8 @@ class SumoKernel:
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
         self._segment_len_m = MESO_SEGMENT_M  # SUMO's own, read at `start`
         self._step_s = 1.0
+        self._empty_mps: NDArray[np.float64] | None = None  # per link, SUMO's speed when empty
+        self._links_known = False  # whether the recorder's link indices are the kernel's
 
     @property
     def command(self) -> list[str]:
@@ -963,12 +965,40 @@ class SumoKernel:
     def link_states(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Mean speed (m/s) and vehicle count of every link, in `link_ids` order.
 
-        On a link without vehicles SUMO's mean speed is its speed limit.
+        On a link without vehicles SUMO's mean speed is its speed limit. Once the
+        recorder has every vehicle's link (`_record` keeps it right at every step),
+        only the links it has vehicles on are read: the others hold none, and their
+        speed is what SUMO gave when they were last read empty (every link is read
+        the first time, and a link never yet read empty is read).
         """
         edge = libsumo.edge
-        speeds = np.fromiter((edge.getLastStepMeanSpeed(e) for e in self.link_ids), np.float64)
-        counts = np.fromiter((edge.getLastStepVehicleNumber(e) for e in self.link_ids), np.int64)
-        return speeds, counts
+        recorder = self.recorder
+        index = np.arange(len(self.link_ids))
+        if recorder is not None and self._fastest_s is not None:
+            if self._empty_mps is None:
+                self._empty_mps = np.full(index.size, np.nan)
+                # The recorder's link indices are the kernel's (the loop builds both so).
+                self._links_known = recorder.link_index == {
+                    e: i for i, e in enumerate(self.link_ids)
+                }
+            if self._links_known:
+                wanted = np.isnan(self._empty_mps)
+                wanted[[state[0] for state in recorder.current.values()]] = True
+                index = np.flatnonzero(wanted)
+        ids = self.link_ids
+        speeds = np.fromiter((edge.getLastStepMeanSpeed(ids[i]) for i in index.tolist()),
+                             np.float64, index.size)  # fmt: skip
+        counts = np.fromiter((edge.getLastStepVehicleNumber(ids[i]) for i in index.tolist()),
+                             np.int64, index.size)  # fmt: skip
+        if self._empty_mps is None or not self._links_known:
+            return speeds, counts
+        empty = counts == 0
+        self._empty_mps[index[empty]] = speeds[empty]
+        all_speeds = self._empty_mps.copy()
+        all_speeds[index] = speeds
+        all_counts = np.zeros(len(ids), np.int64)
+        all_counts[index] = counts
+        return all_speeds, all_counts
 
 
 def _segment_count(length_m: float, segment_m: float) -> int:
