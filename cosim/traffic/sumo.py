@@ -374,7 +374,7 @@ class SumoKernel:
             factor.pop(x, None)
             route_end.pop(x, None)
         freed |= self._left_segments(arrived)
-        ids, roads, same = self._read_roads(polled, freed.difference(arrived))
+        ids, roads, same = self._read_roads(now, polled, freed.difference(arrived))
         moved = recorder.observe(now, ids, roads, arrived)
         self._mark_parked(moved)
         # A vehicle seen on a new link entered it after the last step at the earliest.
@@ -396,7 +396,7 @@ class SumoKernel:
             self._wait_for_events(now, same)
 
     def _read_roads(
-        self, polled: set[str], freed: set[str]
+        self, now: float, polled: set[str], freed: set[str]
     ) -> tuple[list[str], list[str], list[str]]:
         """Reads the `polled` vehicles and those `freed` to move on this step (and those
         freed by any of them leaving its segment), each once: the vehicles seen first
@@ -404,18 +404,31 @@ class SumoKernel:
         vehicles seen where they were (on their road still, which the recorder need
         not be told).
 
-        In meso each vehicle's segment is read, and its road is the segment's."""
+        In meso each vehicle's segment is read, and its road is the segment's. A
+        freed vehicle whose event time has passed has not moved (a move sets the
+        time it may leave its new segment, after this step's start): it queues again
+        where it waited, its segment unread."""
         meso, seg_now, place, waiting = self._meso, self._segment, self._place, self._waiting
         read_of = libsumo.vehicle.getSegmentID if meso else libsumo.vehicle.getRoadID
+        event_s = libsumo.vehicle.getLastActionTime
+        held_by_s = now - self._step_s
         ids: list[str] = []
         roads: list[str] = []
         same: list[str] = []
+        held: list[str] = []  # freed and still queued
         batch, read = polled | freed, set()
         while batch:
             gone: list[str] = []
             changed: list[tuple[str, str]] = []
             left: list[str] = []  # those gone from a segment where others wait
             for x in batch:
+                if meso and x in freed and x not in polled:
+                    try:
+                        if event_s(x) <= held_by_s:
+                            held.append(x)
+                            continue
+                    except libsumo.TraCIException:  # removed: the segment read says so
+                        pass
                 try:
                     seg = read_of(x)
                 except libsumo.TraCIException:  # removed from the simulation
@@ -445,6 +458,9 @@ class SumoKernel:
             freed = self._left_segments(gone) | self._left_segments(left)
             seg_now.update(changed)
             batch = freed - read
+        # Queued again only now: one leaving its segment later this step frees it no more.
+        for x in held:
+            waiting.setdefault(seg_now[x], set()).add(x)
         return ids, roads, same
 
     def _left_segments(self, vehicles: Iterable[str]) -> set[str]:
