@@ -149,6 +149,31 @@ def test_link_states_read_where_the_recorder_has_vehicles_are_those_of_every_lin
     assert max(read_per_epoch[1:]) < 0.9 * len(ids)
 
 
+def test_a_variable_speed_sign_shows_on_an_empty_link(tmp_path: Path) -> None:
+    """Where a variable speed sign may change a speed limit, the kernel reads every
+    link: the sign's new limit on an empty link shows in its speed."""
+    net = tmp_path / "grid.net.xml"
+    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3",
+                    "--grid.length", "200", "--default.speed", "13.9",
+                    "--output-file", str(net)], check=True, capture_output=True)  # fmt: skip
+    links = [e.getID() for e in sumolib.net.readNet(str(net)).getEdges()]
+    sign = tmp_path / "sign.add.xml"
+    sign.write_text(f'<additional><variableSpeedSign id="sign" lanes="{links[0]}_0">'
+                    '<step time="30" speed="5"/></variableSpeedSign></additional>')  # fmt: skip
+    kernel = SumoKernel(net, links, begin_s=0.0, end_s=100.0,
+                        extra_options=("--additional-files", str(sign)))  # fmt: skip
+    kernel.recorder = TraversalRecorder({lid: i for i, lid in enumerate(links)}, {})
+    with kernel:
+        kernel.step_to(10.0)
+        before, _ = kernel.link_states()
+        kernel.step_to(60.0)
+        after, counts = kernel.link_states()
+        every = np.array([libsumo.edge.getLastStepMeanSpeed(e) for e in links])
+    assert not counts.any()  # no vehicle anywhere
+    assert before[0] == pytest.approx(13.9) and every[0] == pytest.approx(5.0)
+    assert np.array_equal(after, every)
+
+
 def test_reading_by_meso_event_times_holds_for_other_segment_lengths(
     style_graph, routes, busy
 ) -> None:

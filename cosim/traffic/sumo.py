@@ -271,7 +271,9 @@ class SumoKernel:
         self._segment_len_m = MESO_SEGMENT_M  # SUMO's own, read at `start`
         self._step_s = 1.0
         self._empty_mps: NDArray[np.float64] | None = None  # per link, SUMO's speed when empty
-        self._links_known = False  # whether the recorder's link indices are the kernel's
+        # Whether link_states may read only the recorder's links: its link indices are
+        # the kernel's, and nothing changes a speed limit.
+        self._links_known = False
 
     @property
     def command(self) -> list[str]:
@@ -985,7 +987,8 @@ class SumoKernel:
         recorder has every vehicle's link (`_record` keeps it right at every step),
         only the links it has vehicles on are read: the others hold none, and their
         speed is what SUMO gave when they were last read empty (every link is read
-        the first time, and a link never yet read empty is read).
+        the first time, and a link never yet read empty is read). Where variable
+        speed signs or calibrators may change a speed limit, every link is read.
         """
         edge = libsumo.edge
         recorder = self.recorder
@@ -994,9 +997,11 @@ class SumoKernel:
             if self._empty_mps is None:
                 self._empty_mps = np.full(index.size, np.nan)
                 # The recorder's link indices are the kernel's (the loop builds both so).
-                self._links_known = recorder.link_index == {
-                    e: i for i, e in enumerate(self.link_ids)
-                }
+                self._links_known = (
+                    recorder.link_index == {e: i for i, e in enumerate(self.link_ids)}
+                    and libsumo.variablespeedsign.getIDCount() == 0
+                    and libsumo.calibrator.getIDCount() == 0
+                )
             if self._links_known:
                 wanted = np.isnan(self._empty_mps)
                 wanted[[state[0] for state in recorder.current.values()]] = True
