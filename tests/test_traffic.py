@@ -72,6 +72,13 @@ def test_loaded_links_slow_down(style_graph, routes, busy) -> None:
 
 
 
+def _netgenerate(net: Path, *options: str) -> Path:
+    """A network from SUMO's netgenerate with these options, written to `net`."""
+    subprocess.run([str(sumo_binary("netgenerate")), *options, "--output-file", str(net)],
+                   check=True, capture_output=True)  # fmt: skip
+    return net
+
+
 def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
                 options: tuple[str, ...] = (), duration_s: float = 900.0) -> list:
     """`duration_s` of heavy traffic from `begin_s`, five vehicles removed after 300 s."""
@@ -152,10 +159,8 @@ def test_link_states_read_where_the_recorder_has_vehicles_are_those_of_every_lin
 def test_a_variable_speed_sign_shows_on_an_empty_link(tmp_path: Path) -> None:
     """Where a variable speed sign may change a speed limit, the kernel reads every
     link: the sign's new limit on an empty link shows in its speed."""
-    net = tmp_path / "grid.net.xml"
-    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3",
-                    "--grid.length", "200", "--default.speed", "13.9",
-                    "--output-file", str(net)], check=True, capture_output=True)  # fmt: skip
+    net = _netgenerate(tmp_path / "grid.net.xml", "--grid", "--grid.number", "3",
+                       "--grid.length", "200", "--default.speed", "13.9")  # fmt: skip
     links = [e.getID() for e in sumolib.net.readNet(str(net)).getEdges()]
     sign = tmp_path / "sign.add.xml"
     sign.write_text(f'<additional><variableSpeedSign id="sign" lanes="{links[0]}_0">'
@@ -199,12 +204,10 @@ def test_reading_by_meso_event_times_misses_nothing_on_a_random_network(
     reads record what reading every vehicle every step does."""
     import sumo
 
-    net = tmp_path / "rand.net.xml"
-    subprocess.run([str(sumo_binary("netgenerate")), "--rand", "--rand.iterations", "120",
-                    "--seed", "11", "--rand.min-distance", "60", "--rand.max-distance", "400",
-                    "--default.lanenumber", "2", "--random-lanenumber", "--random-priority",
-                    "--tls.guess", "--default.speed", "16.7",
-                    "--output-file", str(net)], check=True, capture_output=True)  # fmt: skip
+    net = _netgenerate(tmp_path / "rand.net.xml", "--rand", "--rand.iterations", "120",
+                       "--seed", "11", "--rand.min-distance", "60", "--rand.max-distance", "400",
+                       "--default.lanenumber", "2", "--random-lanenumber", "--random-priority",
+                       "--tls.guess", "--default.speed", "16.7")  # fmt: skip
     trips = tmp_path / "trips.xml"
     home = Path(sumo.SUMO_HOME)
     subprocess.run([sys.executable, str(home / "tools" / "randomTrips.py"), "-n", str(net),
@@ -239,11 +242,9 @@ def test_reading_by_meso_event_times_misses_nothing_on_a_random_network(
 def test_the_kernel_counts_the_segments_sumo_drives(tmp_path: Path, segment_m) -> None:
     """Each link's meso segments, as the kernel counts them (at SUMO's default length
     and at one the caller gives), are those SUMO reports under the vehicles."""
-    net = tmp_path / "grid.net.xml"
-    subprocess.run([str(sumo_binary("netgenerate")), "--grid", "--grid.number", "4",
-                    "--grid.x-length", "260", "--grid.y-length", "130",
-                    "--default.speed", "13.9", "--output-file", str(net)],
-                   check=True, capture_output=True)  # fmt: skip
+    net = _netgenerate(tmp_path / "grid.net.xml", "--grid", "--grid.number", "4",
+                       "--grid.x-length", "260", "--grid.y-length", "130",
+                       "--default.speed", "13.9")  # fmt: skip
     edges = sumolib.net.readNet(str(net)).getEdges()
     links = [e.getID() for e in edges]
     flows = "".join(f'<flow id="f{k}" begin="0" end="120" period="20" from="{e.getID()}" '

@@ -273,7 +273,7 @@ class SumoKernel:
         self._empty_mps: NDArray[np.float64] | None = None  # per link, SUMO's speed when empty
         # Whether link_states may read only the recorder's links: its link indices are
         # the kernel's, and nothing changes a speed limit.
-        self._links_known = False
+        self._read_occupied = False
 
     @property
     def command(self) -> list[str]:
@@ -997,12 +997,12 @@ class SumoKernel:
             if self._empty_mps is None:
                 self._empty_mps = np.full(index.size, np.nan)
                 # The recorder's link indices are the kernel's (the loop builds both so).
-                self._links_known = (
+                self._read_occupied = (
                     recorder.link_index == {e: i for i, e in enumerate(self.link_ids)}
                     and libsumo.variablespeedsign.getIDCount() == 0
                     and libsumo.calibrator.getIDCount() == 0
                 )
-            if self._links_known:
+            if self._read_occupied:
                 wanted = np.isnan(self._empty_mps)
                 wanted[[state[0] for state in recorder.current.values()]] = True
                 index = np.flatnonzero(wanted)
@@ -1011,7 +1011,7 @@ class SumoKernel:
                              np.float64, index.size)  # fmt: skip
         counts = np.fromiter((edge.getLastStepVehicleNumber(ids[i]) for i in index.tolist()),
                              np.int64, index.size)  # fmt: skip
-        if self._empty_mps is None or not self._links_known:
+        if self._empty_mps is None or not self._read_occupied:
             return speeds, counts
         empty = counts == 0
         self._empty_mps[index[empty]] = speeds[empty]
