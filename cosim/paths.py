@@ -134,6 +134,12 @@ class TravelTimeOracle:
         lo, hi = m.indptr[link], m.indptr[link + 1]
         return m.indices[lo:hi].astype(np.int64), m.data[lo:hi].copy()
 
+    def arcs(self) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.float64]]:
+        """The arcs as CSR arrays (indptr, heads, weights), the weights those now set; the
+        arrays are the oracle's own, not to be written."""
+        m = self._forward
+        return m.indptr, m.indices, m.data
+
     def path_cost_s(self, path: Sequence[int]) -> float:
         """The cost of a path of linked links (its arcs' weights)."""
         total = 0.0
@@ -161,6 +167,7 @@ class TravelTimeOracle:
         self, targets: ArrayLike, limits_s: ArrayLike,
         needed: Sequence[ArrayLike] | None = None, *, t_now_s: float | None = None,
         out: FloatArray | None = None, rows: ArrayLike | None = None,
+        needed_within_s: Sequence[ArrayLike] | None = None,
     ) -> FloatArray:  # fmt: skip
         """Like `to_links`, with a limit per target (compiled binary-heap Dijkstra).
 
@@ -171,6 +178,9 @@ class TravelTimeOracle:
         With `needed` (per target, the source links whose times matter), a search
         stops as soon as all of those are settled: the row is then exact for them,
         and for any link no farther away, but inf may stand for "not searched".
+        With `needed_within_s` (per target, one time per needed source), a source
+        need only be settled if it is no farther than its time: one farther away
+        may come back as inf or as more than its time, never less.
 
         With `t_now_s` and time-dependent link times, each target's limit is a
         deadline, t_now_s + limit, and a source's time is that deadline minus the
@@ -187,11 +197,21 @@ class TravelTimeOracle:
             raise ValueError("limits_s must be >= 0")
         if needed is None:
             ptr, flat = np.zeros(idx.size + 1, np.int64), np.zeros(0, np.int64)
+            within = np.zeros(0)
             early = False
         else:
             parts = [self._indices(n) for n in needed]
+            if len(parts) != idx.size:
+                raise ValueError(f"{len(parts)} needed sets for {idx.size} targets")
             ptr = np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)
             flat = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+            if needed_within_s is None:
+                within = np.full(flat.size, np.inf)
+            else:
+                caps = [np.asarray(c, dtype=np.float64).ravel() for c in needed_within_s]
+                if [c.size for c in caps] != [p.size for p in parts]:
+                    raise ValueError("needed_within_s needs one time per needed source")
+                within = np.concatenate(caps) if caps else np.zeros(0)
             early = True
         m = self._reverse
         limits = np.ascontiguousarray(limits)
@@ -212,7 +232,8 @@ class TravelTimeOracle:
             raise ValueError("out needs n_links float columns, and rows one distinct row "
                              "of it per target")  # fmt: skip
         _bounded_searches(m.indptr, m.indices, m.data, times, self._td_t0_s, self._td_bin_s,
-                          idx, limits, deadlines, ptr, flat, early, out, rows_arr)  # fmt: skip
+                          idx, limits, deadlines, ptr, flat, within, early, out,
+                          rows_arr)  # fmt: skip
         return out
 
     def paired(self, sources: ArrayLike, targets: ArrayLike) -> FloatArray:
@@ -391,11 +412,13 @@ def _bounded_searches(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
     times: FloatArray, t0: float, bin_s: float, sources: NDArray[np.int64],
     limits: NDArray[np.float64], deadlines: NDArray[np.float64], need_ptr: NDArray[np.int64],
-    need: NDArray[np.int64], early: bool, out: FloatArray, out_rows: NDArray[np.int64],
+    need: NDArray[np.int64], need_within: NDArray[np.float64], early: bool, out: FloatArray,
+    out_rows: NDArray[np.int64],
 ) -> None:  # fmt: skip
     """One Dijkstra per source on the CSR graph into row `out_rows[k]` of `out`, not
     beyond its limit (inf there); with `early`, each stops once its
-    `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled. With binned `times` (a
+    `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled, or are farther than their
+    `need_within` (no need to settle them). With binned `times` (a
     reverse graph), the links are timed to reach the source by its deadline
     (`TravelTimeOracle.to_links_within`) instead of by `data`, where that deadline is
     finite. The searches are independent, so they run on all cores, each with its own
@@ -403,15 +426,16 @@ def _bounded_searches(
     for k in prange(sources.size):
         row = out[out_rows[k]]
         row[:] = np.inf
+        lo, hi = need_ptr[k], need_ptr[k + 1]
         _bounded_search(indptr, indices, data, times, t0, bin_s, sources[k], limits[k],
-                        deadlines[k], need[need_ptr[k]:need_ptr[k + 1]], early, row)  # fmt: skip
+                        deadlines[k], need[lo:hi], need_within[lo:hi], early, row)  # fmt: skip
 
 
 @njit(cache=True)
 def _bounded_search(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
     times: FloatArray, t0: float, bin_s: float, source: int, limit: float, deadline: float,
-    need: NDArray[np.int64], early: bool, dist: FloatArray,
+    need: NDArray[np.int64], need_within: NDArray[np.float64], early: bool, dist: FloatArray,
 ) -> None:  # fmt: skip
     """One search of `_bounded_searches` into `dist` (all inf on entry)."""
     timed = times.shape[1] > 0
@@ -419,23 +443,36 @@ def _bounded_search(
     n = indptr.size - 1
     heap_d = np.empty(data.size + 1, np.float64)  # lazy deletion: at most one entry per arc
     heap_v = np.empty(data.size + 1, np.int64)
-    wanted = np.zeros(n if early else 0, np.bool_)
+    # Per node, how far it is needed (-1: not, or settled); a node listed twice keeps the
+    # larger time. `by_within` lists them nearest time first: once the search is past a
+    # node's time, it need not wait for that node.
+    within = np.full(n if early else 0, -1.0)
     dist[source] = 0.0
     heap_d[0], heap_v[0] = 0.0, source
     size = 1
     left = 0
     if early:
-        for j in need:
-            if not wanted[j]:
-                wanted[j] = True
+        for i in range(need.size):
+            j, w = need[i], need_within[i]
+            if w >= 0.0 and within[j] < 0.0:
                 left += 1
+            within[j] = max(within[j], w)
+    by_within = np.argsort(need_within) if early else np.zeros(0, np.int64)
+    passed = 0
     while size and (left > 0 or not early):
         d, u, size = heap_pop(heap_d, heap_v, size)
         if d > dist[u]:
             continue
-        if early and wanted[u]:
-            wanted[u] = False
-            left -= 1
+        if early:
+            while passed < by_within.size and need_within[by_within[passed]] < d:
+                j = need[by_within[passed]]
+                if 0.0 <= within[j] < d:  # not settled, and no longer needed
+                    within[j] = -1.0
+                    left -= 1
+                passed += 1
+            if within[u] >= 0.0:
+                within[u] = -1.0
+                left -= 1
         if timed and deadline < np.inf:  # arcs into u cost u's time, left on time
             via = deadline - _latest_entry_s(times, t0, bin_s, u, deadline - d)
         for e in range(indptr[u], indptr[u + 1]):

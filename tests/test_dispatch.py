@@ -292,6 +292,102 @@ def test_zero_weight_is_exactly_reactive(oracle, trip_ends) -> None:
     assert kl.record.objective != reactive.record.objective
 
 
+@pytest.mark.parametrize("varying", [False, True])
+def test_onboard_searches_cut_at_what_a_plan_can_use_give_the_same_trips(
+    style_graph, trip_ends, varying
+) -> None:
+    """`require_onboard_legs` lets a search stop short of a candidate's stops that no
+    plan could leave early enough to use; the trips, their costs and ends are those
+    of the same epoch with every row searched in full (exact legs everywhere), also
+    with time-varying link times, where the legs need not obey the triangle
+    inequality. And the cut does leave legs that differ from the exact ones."""
+    oracle = TravelTimeOracle(style_graph)
+    if varying:
+        rng = np.random.default_rng(9)
+        base = oracle.link_time_s[:, None]
+        oracle.set_time_dependent(base * rng.uniform(0.3, 3.0, (base.size, 12)),
+                                  t0_s=61_800.0, bin_s=60.0)  # fmt: skip
+    n_cut = n_trips = 0
+    for seed in range(4):
+        snap = small_snapshot(oracle, trip_ends, seed, n_vehicles=120, n_new=40)
+        found = []
+        for exact in (False, True):
+            legs = LegTimes(oracle, snap.t_s)
+            require_pool_legs(snap, legs)
+            reach = reachable_vehicles(snap, legs)
+            candidates: dict[int, list[int]] = {}
+            for ri, vs in enumerate(reach):
+                for vi in vs.tolist():
+                    candidates.setdefault(vi, []).append(ri)
+            involved = sorted(candidates)
+            if exact:  # the same rows to the same deadlines (they set the timed legs)
+                mine = [snap.vehicles[vi] for vi in involved]
+                own = [(p.request.destination, p.deadline_s) for v in mine for p in v.onboard]
+                own += [x for v in mine for r in v.committed
+                        for x in ((r.origin, r.latest_pickup_s),
+                                  (r.destination, r.latest_dropoff_s))]  # fmt: skip
+                legs.require([link for link, _ in own], [dl for _, dl in own])
+                full = legs
+            else:
+                require_onboard_legs(snap, involved, candidates, legs)
+                cut = legs
+            pairs = request_pairs(snap, legs, capacity=4)
+            trips, n_rv = enumerate_trips(snap, legs, involved, candidates, pairs)
+            found.append((sorted(trips, key=lambda t: (t.vehicle, t.requests)), n_rv))
+        assert found[0] == found[1]
+        n_trips += len(found[0][0])
+        for vi in involved:  # legs from the candidates' stops into the vehicle's stops
+            v = snap.vehicles[vi]
+            theirs = [x for r in candidates[vi] for x in (snap.pool[r].origin,
+                                                          snap.pool[r].destination)]
+            own_links = [p.request.destination for p in v.onboard]
+            if theirs and own_links:
+                a, b = cut.matrix(theirs, own_links), full.matrix(theirs, own_links)
+                n_cut += int((a != b).sum())
+                assert np.all(a >= b)
+    assert n_trips > 200 and n_cut > 0
+
+
+def test_leg_matrices_are_the_rows_read_directly() -> None:
+    """`LegTimes.legs` against its definition, read off the rows and arcs one by one:
+    random stop lists on a random graph, with stops on the vehicle's link and on one
+    another's, and a slowness."""
+    from cosim.graph import LinkGraph
+
+    rng = np.random.default_rng(4)
+    n = 30
+    arcs = np.array([(i, j) for i in range(n) for j in range(n)
+                     if i != j and rng.random() < 0.15])  # fmt: skip
+    graph = LinkGraph.from_arcs(arcs, length_m=rng.uniform(10, 200, n),
+                                speed_limit_mps=rng.uniform(5, 20, n))  # fmt: skip
+    oracle = TravelTimeOracle(graph)
+    legs = LegTimes(oracle, 0.0)
+    required = rng.choice(n, 20, replace=False)
+    legs.require(required, rng.uniform(50, 400, required.size))
+    n_loops = 0
+    for _ in range(300):
+        n_on, n_req = int(rng.integers(0, 3)), int(rng.integers(0, 4))
+        stops = rng.choice(6, n_on + 2 * n_req)  # few links: stops share them
+        start = int(rng.choice(6))
+        scale = float(rng.choice([1.0, 1.25]))
+        got = legs.legs(start, stops, n_onboard=n_on, scale=scale)
+        nodes = [start, *stops.tolist()]
+        for a, x in enumerate(nodes):
+            assert np.isinf(got[a, 0])
+            for b, y in enumerate(nodes[1:], start=1):
+                want = float(legs.into(y)[x])
+                pickup = b - 1 >= n_on and (b - 1 - n_on) % 2 == 0
+                before = a == 0 or a - 1 < n_on or (a - 1 - n_on) % 2 == 1
+                if pickup and before and x == y:  # past the customer: round the loop
+                    after, weights = oracle.arcs_from(y)
+                    want = min((float(w) + float(legs.into(y)[h])
+                                for h, w in zip(after, weights, strict=True)), default=np.inf)
+                    n_loops += 1
+                assert got[a, b] == want * scale
+        assert np.array_equal(legs.legs(start, stops), legs.legs(start, stops, scale=1.0))
+    assert n_loops > 50
+
+
 def test_a_pickup_behind_the_vehicle_costs_the_loop_round() -> None:
     """A customer waits at the start of their link. A vehicle on that link, or one that
     just dropped someone off at its end, is past them and must go round: links

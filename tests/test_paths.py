@@ -174,6 +174,46 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
             oracle.to_links_within(targets[:2], limits[:2], out=table, rows=bad)
 
 
+@pytest.mark.parametrize("timed", [False, True])
+def test_a_needed_source_beyond_its_own_time_need_not_be_settled(style_graph, timed) -> None:
+    """With a time per needed source, a source within its time comes back exact (scipy's,
+    or the deadline search's without those times), one beyond it never less than
+    exact; and the searches do stop sooner than they would for every source."""
+    oracle = TravelTimeOracle(style_graph)
+    rng = np.random.default_rng(11)
+    t_now = None
+    if timed:
+        base = oracle.link_time_s[:, None]
+        oracle.set_time_dependent(base * rng.uniform(0.5, 2.0, (base.size, 20)),
+                                  t0_s=61_800.0, bin_s=60.0)  # fmt: skip
+        t_now = 62_100.0
+    targets = rng.choice(style_graph.n_links, 60, replace=False)
+    limits = rng.uniform(300, 900, targets.size)
+    needed = [rng.choice(style_graph.n_links, 8) for _ in targets]
+    within = [rng.uniform(-50, 500, 8) for _ in targets]
+    if timed:
+        exact = oracle.to_links_within(targets, limits, t_now_s=t_now)
+    else:
+        exact = np.where(oracle.to_links(targets) <= limits[:, None], oracle.to_links(targets),
+                         np.inf)  # fmt: skip
+    every = oracle.to_links_within(targets, limits, needed, t_now_s=t_now)
+    got = oracle.to_links_within(targets, limits, needed, t_now_s=t_now,
+                                 needed_within_s=within)  # fmt: skip
+    n_within = n_beyond = 0
+    for k in range(targets.size):
+        want, have = exact[k][needed[k]], got[k][needed[k]]
+        np.testing.assert_allclose(every[k][needed[k]], want)
+        inside = want <= within[k]
+        np.testing.assert_allclose(have[inside], want[inside])
+        assert np.all(have[~inside] >= want[~inside] - 1e-9)
+        n_within += int(inside.sum())
+        n_beyond += int((np.isfinite(want) & ~inside).sum())
+    assert n_within > 50 and n_beyond > 50
+    assert np.isfinite(got).sum() < 0.8 * np.isfinite(every).sum()
+    with pytest.raises(ValueError):
+        oracle.to_links_within(targets, limits, needed, needed_within_s=within[:-1])
+
+
 @settings(max_examples=60, deadline=None)
 @given(random_graphs())
 def test_path_is_a_walk_of_the_shortest_cost(case: tuple[LinkGraph, np.ndarray]) -> None:

@@ -12,9 +12,10 @@ arrive just in time (`TravelTimeOracle.to_links_within`).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.paths import TravelTimeOracle
@@ -27,6 +28,7 @@ class LegTimes:
         self.oracle = oracle
         self.t_now_s = t_now_s
         self._row: dict[int, int] = {}
+        self._row_of = np.full(oracle.n_links, -1, dtype=np.int64)  # `_row` as an array
         self._limit_s = np.zeros(64)
         self._partial = np.zeros(64, dtype=bool)
         self._table = np.empty((64, oracle.n_links))  # row r: time from every link to target r
@@ -34,25 +36,34 @@ class LegTimes:
 
     def require(
         self, links: ArrayLike, deadlines_s: ArrayLike,
-        needed: Sequence[ArrayLike] | None = None,
+        needed: Sequence[ArrayLike] | None = None, *,
+        needed_within_s: Sequence[ArrayLike] | None = None,
     ) -> None:  # fmt: skip
         """Make the times into each link available up to its deadline (the latest given).
 
         With `needed` (per link, the source links that will be asked about), a search
         may stop once those are settled, and the links right after the target (which
         `loop_s` reads); such a row serves only them and is searched again by any
-        later call that wants the link in full.
+        later call that wants the link in full. With `needed_within_s` (per link, one
+        time per needed source), a source's time is exact only up to its time: beyond
+        it, the row may hold inf or more than the true time, never less.
         """
         links_arr = np.asarray(links, dtype=np.int64).ravel()
         limits = np.asarray(deadlines_s, dtype=np.float64).ravel() - self.t_now_s
         best: dict[int, float] = {}
         sources: dict[int, list[NDArray[np.int64]]] = {}
+        within: dict[int, list[NDArray[np.float64]]] = {}
         for k, (link, limit) in enumerate(zip(links_arr.tolist(), limits.tolist(), strict=True)):
             if limit < 0:
                 continue
             best[link] = max(limit, best.get(link, -1.0))
             if needed is not None:
-                sources.setdefault(link, []).append(np.asarray(needed[k], dtype=np.int64))
+                src = np.asarray(needed[k], dtype=np.int64).ravel()
+                sources.setdefault(link, []).append(src)
+                within.setdefault(link, []).append(
+                    np.full(src.size, np.inf) if needed_within_s is None
+                    else np.asarray(needed_within_s[k], dtype=np.float64).ravel()
+                )  # fmt: skip
         todo = [
             link for link, limit in best.items()
             if link not in self._row or self._limit_s[self._row[link]] < limit
@@ -81,14 +92,19 @@ class LegTimes:
             )
         for i, link in enumerate(fresh):
             self._row[link] = start + i
+            self._row_of[link] = start + i
         # The searches write their rows of the table in place.
         if partial:
-            # A pickup on a link the vehicle is on (or drops off at) goes round the loop.
-            need = [np.unique(np.concatenate([*sources[t], self.oracle.arcs_from(t)[0]]))
-                    for t in partial]  # fmt: skip
+            # A pickup on a link the vehicle is on (or drops off at) goes round the loop:
+            # the links after the target are needed as far as the search goes.
+            after = [self.oracle.arcs_from(t)[0] for t in partial]
+            need = [np.concatenate([*sources[t], a]) for t, a in zip(partial, after, strict=True)]
+            need_within = [np.concatenate([*within[t], np.full(a.size, np.inf)])
+                           for t, a in zip(partial, after, strict=True)]  # fmt: skip
             self.oracle.to_links_within(
                 partial, [best[t] for t in partial], need, t_now_s=self.t_now_s,
                 out=self._table, rows=[self._row[t] for t in partial],
+                needed_within_s=need_within,
             )  # fmt: skip
         if full:
             self.oracle.to_links_within(
@@ -107,53 +123,55 @@ class LegTimes:
         row = self._row.get(link)
         return np.full(self._table.shape[1], np.inf) if row is None else self._table[row]
 
-    def matrix(self, sources: ArrayLike, targets: Iterable[int]) -> NDArray[np.float64]:
+    def matrix(self, sources: ArrayLike, targets: ArrayLike) -> NDArray[np.float64]:
         """(len(sources), len(targets)) times; inf into a target never required (its
         deadline had passed, so no leg into it can be used)."""
-        targets = list(targets)
         src = np.asarray(sources, dtype=np.int64)
-        known = [k for k, t in enumerate(targets) if t in self._row]
-        out = np.full((src.size, len(targets)), np.inf)
-        if known:
-            rows = np.array([self._row[targets[k]] for k in known], dtype=np.int64)
-            out[:, known] = self._table[rows[None, :], src[:, None]]
+        rows = self._row_of[np.asarray(targets, dtype=np.int64).ravel()]
+        out = np.full((src.size, rows.size), np.inf)
+        known = rows >= 0
+        if known.all():
+            out[:] = self._table[rows[None, :], src[:, None]]
+        elif known.any():
+            out[:, known] = self._table[rows[known][None, :], src[:, None]]
         return out
+
+    def at_least(self, sources: ArrayLike, targets: ArrayLike) -> NDArray[np.float64]:
+        """(len(sources), len(targets)) lower bounds on the times `matrix` gives, now and
+        after any later search: beyond a full row's limit, its limit; 0 into a target
+        without a full row (a partial row's other entries bound nothing)."""
+        out = self.matrix(sources, targets)
+        rows = self._row_of[np.asarray(targets, dtype=np.int64).ravel()]
+        limit = np.where((rows < 0) | self._partial[rows], 0.0, self._limit_s[rows])
+        return np.minimum(out, limit[None, :])
 
     def times(self, sources: ArrayLike, targets: ArrayLike) -> NDArray[np.float64]:
         """Time from each source to the target at the same position (inf as `matrix`)."""
         src = np.asarray(sources, dtype=np.int64)
-        rows = np.array([self._row.get(t, -1) for t in np.asarray(targets).tolist()],
-                        dtype=np.int64)  # fmt: skip
+        rows = self._row_of[np.asarray(targets, dtype=np.int64)]
         out = np.full(src.size, np.inf)
         known = rows >= 0
         out[known] = self._table[rows[known], src[known]]
         return out
 
     def legs(
-        self, start: int, stops: NDArray[np.int64], *, n_onboard: int | None = None
-    ) -> NDArray[np.float64]:
-        """The (1 + S, 1 + S) leg matrix of `cosim.dispatch.routing`: node 0 is `start`.
+        self, start: int, stops: NDArray[np.int64], *, n_onboard: int | None = None,
+        scale: float = 1.0,
+    ) -> NDArray[np.float64]:  # fmt: skip
+        """The (1 + S, 1 + S) leg matrix of `cosim.dispatch.routing`: node 0 is `start`;
+        every time is multiplied by `scale` (a vehicle's slowness).
 
         With `n_onboard`, the stops are those of `routing.stop_links` (that many
         dropoffs, then a pickup and a dropoff per request), and a pickup on the
         link of a dropoff before it, or on the vehicle's own link, costs the
-        loop back round to it: a customer waits at the start of the link, and a
-        vehicle at a dropoff (or on its way along the link) is past it.
+        loop back round to it (`loop_s`): a customer waits at the start of the
+        link, and a vehicle at a dropoff (or on its way along the link) is past it.
         """
-        nodes = np.concatenate([[start], stops])
-        out = np.full((nodes.size, nodes.size), np.inf)
-        out[:, 1:] = self.matrix(nodes, stops.tolist())
-        if n_onboard is None:
-            return out
-        pickups = [b for b in range(n_onboard, stops.size) if (b - n_onboard) % 2 == 0]
-        dropoffs = [a for a in range(stops.size) if a < n_onboard or (a - n_onboard) % 2 == 1]
-        for b in pickups:
-            link = int(stops[b])
-            at = [0] + [a + 1 for a in dropoffs if stops[a] == link]
-            at = [a for a in at if nodes[a] == link]
-            if at:
-                out[at, b + 1] = self.loop_s(link)
-        return out
+        nodes = np.concatenate([np.array([start], dtype=np.int64), stops.astype(np.int64)])
+        indptr, heads, weights = self.oracle.arcs()
+        return _leg_matrix(self._table, self._row_of, nodes,
+                           -1 if n_onboard is None else n_onboard, indptr, heads, weights,
+                           float(scale))  # fmt: skip
 
     def loop_s(self, link: int) -> float:
         """The fastest way from the end of `link` round to its end again (inf if it was
@@ -162,3 +180,39 @@ class LegTimes:
         if after.size == 0:
             return float("inf")
         return float(np.min(weights + self.into(link)[after]))
+
+
+@njit(cache=True)
+def _leg_matrix(
+    table: NDArray[np.float64], row_of: NDArray[np.int64], nodes: NDArray[np.int64],
+    n_onboard: int, indptr: NDArray[np.int32], heads: NDArray[np.int32],
+    weights: NDArray[np.float64], scale: float,
+) -> NDArray[np.float64]:  # fmt: skip
+    """`LegTimes.legs` (n_onboard -1 for none): table[row_of[b], a] from node a to b,
+    inf into the start and into a link without a row."""
+    m = nodes.size
+    out = np.empty((m, m))
+    for a in range(m):
+        out[a, 0] = np.inf
+    for b in range(1, m):
+        row = row_of[nodes[b]]
+        for a in range(m):
+            out[a, b] = table[row, nodes[a]] * scale if row >= 0 else np.inf
+    if n_onboard < 0:
+        return out
+    for b in range(1 + n_onboard, m, 2):  # the pickups
+        link = nodes[b]
+        row = row_of[link]
+        loop = -1.0  # not yet known
+        for a in range(m):
+            # the start, or a dropoff (those on board, then every second stop after)
+            before = a == 0 or a <= n_onboard or (a - 1 - n_onboard) % 2 == 1
+            if not before or nodes[a] != link:
+                continue
+            if loop < 0.0:
+                loop = np.inf
+                if row >= 0:
+                    for e in range(indptr[link], indptr[link + 1]):
+                        loop = min(loop, weights[e] + table[row, heads[e]])
+            out[a, b] = loop * scale
+    return out

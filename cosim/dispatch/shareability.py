@@ -36,29 +36,43 @@ def require_onboard_legs(
 
     Only legs from the vehicle's own link, its other dropoffs and its candidate
     requests' stops are ever asked of these rows, so each search stops once
-    those are settled.
+    those are settled. A plan reaches a candidate's pickup no sooner than the
+    shortest leg into it from another of these stops, and its dropoff no sooner
+    than that plus the shortest leg into the dropoff (`at_least`: the pool's rows
+    are full). A leg from there into one of the vehicle's stops that is longer
+    than what is left to the stop's deadline fails the routing DP's deadline
+    checks however long it is, so the search need not settle it.
     """
     targets: list[int] = []
     deadlines: list[float] = []
     needed: list[NDArray[np.int64]] = []
+    within: list[NDArray[np.float64]] = []
     for vi in involved:
         v = snapshot.vehicles[vi]
         if not v.onboard and not v.committed:
             continue
         reqs = [snapshot.pool[r] for r in candidates.get(vi, [])]
         own = stop_links(v, [])
-        sources = np.concatenate(
-            [[v.link], own, [x for r in reqs for x in (r.origin, r.destination)]]
-        )
-        for p in v.onboard:
-            targets.append(p.request.destination)
-            deadlines.append(p.deadline_s)
-            needed.append(sources)
+        theirs = np.array([x for r in reqs for x in (r.origin, r.destination)], dtype=np.int64)
+        sources = np.concatenate([[v.link], own, theirs])
+        # Earliest arrival at each candidate stop after the vehicle is free (its own node
+        # left out of the shortest leg into it: a plan does not come from there).
+        into = legs.at_least(sources, theirs.tolist())
+        into[1 + own.size + np.arange(theirs.size), np.arange(theirs.size)] = np.inf
+        first = into.min(axis=0) if theirs.size else np.zeros(0)
+        pickup_s = first[0::2]
+        ahead_s = np.concatenate([np.zeros(1 + own.size),
+                                  np.stack([pickup_s, pickup_s + first[1::2]], axis=1).ravel()])
+        free_s = snapshot.t_s + v.remaining_s
+        stops = [(p.request.destination, p.deadline_s) for p in v.onboard]
         for r in v.committed:
-            targets += [r.origin, r.destination]
-            deadlines += [r.latest_pickup_s, r.latest_dropoff_s]
-            needed += [sources, sources]
-    legs.require(targets, deadlines, needed)
+            stops += [(r.origin, r.latest_pickup_s), (r.destination, r.latest_dropoff_s)]
+        for link, deadline_s in stops:
+            targets.append(link)
+            deadlines.append(deadline_s)
+            needed.append(sources)
+            within.append(deadline_s - free_s - ahead_s)
+    legs.require(targets, deadlines, needed, needed_within_s=within)
 
 
 def reachable_vehicles(

@@ -63,7 +63,7 @@ def trip_stops(trip: Trip, snapshot: Snapshot, legs: LegTimes) -> tuple[Stop, ..
 
 def _problem(vehicle: Vehicle, requests: list[Request], legs: LegTimes, t_now_s: float) -> Problem:
     stops = stop_links(vehicle, requests)
-    leg_s = legs.legs(vehicle.link, stops, n_onboard=len(vehicle.onboard)) * vehicle.slowness
+    leg_s = legs.legs(vehicle.link, stops, n_onboard=len(vehicle.onboard), scale=vehicle.slowness)
     return build_problem(vehicle, requests, t_now_s, leg_s)
 
 
@@ -170,7 +170,7 @@ def _grow(
     start = time.perf_counter()
     on = vehicle.onboard
     stops = stop_links(vehicle, requests)  # the committed requests come first
-    leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on)) * vehicle.slowness
+    leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on), scale=vehicle.slowness)
     links = np.concatenate([[vehicle.link], stops])
     n_fixed = len(vehicle.committed)
     requests = [*vehicle.committed, *requests]
