@@ -386,6 +386,51 @@ def heap_push(
     return size + 1
 
 
+# The deadline searches keep a 4-ary heap: half as deep as a binary one, and its four
+# children sit side by side. On the default run's searches into the stops of vehicles
+# with passengers, it took 142 us a search against 190 us for the binary heap (both
+# cores). `path_search` keeps the binary heap: a tie broken otherwise may change a path.
+@njit(cache=True, inline="always")
+def heap4_pop(
+    heap_d: NDArray[np.float64], heap_v: NDArray[np.int64], size: int
+) -> tuple[float, int, int]:
+    """`heap_pop` on a 4-ary heap (the children of i are 4i + 1 .. 4i + 4)."""
+    d, u = heap_d[0], heap_v[0]
+    size -= 1
+    last_d, last_v = heap_d[size], heap_v[size]
+    i = 0
+    while True:
+        c = 4 * i + 1
+        if c >= size:
+            break
+        best, best_d = c, heap_d[c]
+        for j in range(c + 1, min(c + 4, size)):
+            if heap_d[j] < best_d:
+                best, best_d = j, heap_d[j]
+        if best_d >= last_d:
+            break
+        heap_d[i], heap_v[i] = best_d, heap_v[best]
+        i = best
+    heap_d[i], heap_v[i] = last_d, last_v
+    return d, u, size
+
+
+@njit(cache=True, inline="always")
+def heap4_push(
+    heap_d: NDArray[np.float64], heap_v: NDArray[np.int64], size: int, d: float, v: int
+) -> int:
+    """`heap_push` on a 4-ary heap."""
+    i = size
+    while i > 0:
+        parent = (i - 1) // 4
+        if heap_d[parent] <= d:
+            break
+        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
+        i = parent
+    heap_d[i], heap_v[i] = d, v
+    return size + 1
+
+
 @njit(cache=True)
 def binned_time_s(times: FloatArray, t0: float, bin_s: float, link: int, t: float) -> float:
     """The time on `link` of a vehicle entering at `t` (`set_time_dependent`'s bins)."""
@@ -460,7 +505,7 @@ def _bounded_search(
     by_within = np.argsort(need_within) if early else np.zeros(0, np.int64)
     passed = 0
     while size and (left > 0 or not early):
-        d, u, size = heap_pop(heap_d, heap_v, size)
+        d, u, size = heap4_pop(heap_d, heap_v, size)
         if d > dist[u]:
             continue
         if early:
@@ -480,7 +525,7 @@ def _bounded_search(
             nd = via if timed and deadline < np.inf else d + data[e]
             if nd < dist[v] and nd <= limit:
                 dist[v] = nd
-                size = heap_push(heap_d, heap_v, size, nd, v)
+                size = heap4_push(heap_d, heap_v, size, nd, v)
 
 
 @njit(cache=True)

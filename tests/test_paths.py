@@ -174,6 +174,29 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
             oracle.to_links_within(targets[:2], limits[:2], out=table, rows=bad)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_both_heaps_pop_in_sorted_order(seed: int) -> None:
+    """Pushes and pops interleaved at random, with repeated keys: every pop is the
+    smallest key left (a sorted list kept beside the heap says which), on the binary
+    and on the 4-ary heap."""
+    from cosim.paths import heap4_pop, heap4_push, heap_pop, heap_push
+
+    rng = np.random.default_rng(seed)
+    for pop, push in ((heap_pop, heap_push), (heap4_pop, heap4_push)):
+        heap_d, heap_v = np.empty(2000), np.empty(2000, np.int64)
+        size, left = 0, []
+        for step in range(3000):
+            if size < heap_d.size and (not left or rng.random() < 0.55):
+                key = float(rng.integers(0, 200)) / 4
+                size = push(heap_d, heap_v, size, key, step)
+                left.append(key)
+            else:
+                d, v, size = pop(heap_d, heap_v, size)
+                left.sort()
+                assert d == left.pop(0) and v >= 0
+        assert size == len(left)
+
+
 @pytest.mark.parametrize("timed", [False, True])
 def test_a_needed_source_beyond_its_own_time_need_not_be_settled(style_graph, timed) -> None:
     """With a time per needed source, a source within its time comes back exact (scipy's,

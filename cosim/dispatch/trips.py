@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from cosim.dispatch.legs import LegTimes
@@ -132,13 +133,14 @@ def enumerate_trips(
     if pairs:
         first, second = np.array(list(pairs), dtype=np.int64).T
         shareable[first, second] = shareable[second, first] = True
+    pool = _PoolArrays.of(snapshot.pool)
     for vi in involved:
         vehicle = snapshot.vehicles[vi]
         n_fixed = len(vehicle.committed)
         cands = sorted(candidates.get(vi, []))[: MAX_CANDIDATES - n_fixed]
         size_cap = vehicle.capacity if max_size is None else min(max_size, vehicle.capacity)
-        grown = _grow(vehicle, [snapshot.pool[r] for r in cands], cands, shareable, legs,
-                      t_now, size_cap=size_cap, budget_s=budget_s)  # fmt: skip
+        grown = _grow(vehicle, cands, pool, shareable, legs, t_now, size_cap=size_cap,
+                      budget_s=budget_s)  # fmt: skip
         if not grown or grown[0][0] != (1 << n_fixed) - 1:  # no base plan: someone will be late
             late[vi] = vehicle
             continue
@@ -160,42 +162,86 @@ def _members(mask: int, items: list[int]) -> tuple[int, ...]:
     return tuple(out)
 
 
+@dataclass(frozen=True)
+class _PoolArrays:
+    """The pool's requests as arrays, by pool index (`_grow` slices them per vehicle)."""
+
+    ends: NDArray[np.int64]  # (n, 2): origin and destination links
+    latest_pickup_s: NDArray[np.float64]
+    max_ride_s: NDArray[np.float64]
+    cost_base_s: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, pool: tuple[Request, ...]) -> _PoolArrays:
+        return cls(
+            np.array([(r.origin, r.destination) for r in pool], dtype=np.int64).reshape(-1, 2),
+            np.array([r.latest_pickup_s for r in pool], dtype=np.float64),
+            np.array([r.max_ride_s for r in pool], dtype=np.float64),
+            np.array([r.cost_base_s for r in pool], dtype=np.float64),
+        )
+
+
 def _grow(
-    vehicle: Vehicle, requests: list[Request], pool_index: list[int],
-    shareable: NDArray[np.bool_], legs: LegTimes, t_now_s: float, *, size_cap: int,
-    budget_s: float,
+    vehicle: Vehicle, pool_index: list[int], pool: _PoolArrays, shareable: NDArray[np.bool_],
+    legs: LegTimes, t_now_s: float, *, size_cap: int, budget_s: float,
 ) -> list[tuple[int, float, int]]:  # fmt: skip
-    """(candidate mask, cost, end link) of every feasible trip, layer by layer from the
-    base plan (mask 0), which comes first if it is feasible."""
+    """(candidate mask, cost, end link) of every feasible trip with the pool requests
+    `pool_index`, layer by layer from the base plan (mask 0), which comes first if it
+    is feasible."""
     start = time.perf_counter()
     on = vehicle.onboard
-    stops = stop_links(vehicle, requests)  # the committed requests come first
-    leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on), scale=vehicle.slowness)
-    links = np.concatenate([[vehicle.link], stops])
-    n_fixed = len(vehicle.committed)
-    requests = [*vehicle.committed, *requests]
-    n = len(requests)
-    pair_ok = np.zeros((n, n), dtype=np.bool_)  # the committed requests pair with none
+    fixed = vehicle.committed  # their stops come first, as in `stop_links`
     index = np.asarray(pool_index, dtype=np.int64)
+    stops = np.concatenate([stop_links(vehicle, []), pool.ends[index].ravel()])
+    leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on), scale=vehicle.slowness)
+    links = np.concatenate([np.array([vehicle.link], dtype=np.int64), stops])
+    n_fixed = len(fixed)
+    n = n_fixed + index.size
+    pair_ok = np.zeros((n, n), dtype=np.bool_)  # the committed requests pair with none
     pair_ok[n_fixed:, n_fixed:] = shareable[index[:, None], index[None, :]]
     args = (
         t_now_s + vehicle.remaining_s, leg_full, len(on),
         np.array([p.deadline_s for p in on], dtype=np.float64),
         np.array([p.request.cost_base_s for p in on], dtype=np.float64),
-        np.array([r.latest_pickup_s for r in requests]),
-        np.array([r.max_ride_s for r in requests]),
-        np.array([r.cost_base_s for r in requests]),
+        np.concatenate([[r.latest_pickup_s for r in fixed], pool.latest_pickup_s[index]]),
+        np.concatenate([[r.max_ride_s for r in fixed], pool.max_ride_s[index]]),
+        np.concatenate([[r.cost_base_s for r in fixed], pool.cost_base_s[index]]),
         vehicle.capacity,
     )  # fmt: skip
+    top = max(n_fixed, min(size_cap, n))
+    # The base plan and, if it is feasible, the single additions: no budget between them.
+    first = _first_layers(*args, pair_ok, n_fixed, top)
     out: list[tuple[int, float, int]] = []
-    prev = np.zeros(0, dtype=np.int64)
-    for size in range(n_fixed, max(n_fixed, min(size_cap, n)) + 1):
-        if size > n_fixed + 1 and (prev.size == 0 or time.perf_counter() - start > budget_s):
-            break
-        if size == n_fixed + 1 and not out:
-            break  # the base plan is infeasible
-        masks, costs, last = route_layer(*args, prev, pair_ok, n_fixed, size)
+    for masks, costs, last in (first[:3], first[3:]):
         # A plan without stops ends where the vehicle is: its last node is 0, links[0].
+        out += zip(masks.tolist(), costs.tolist(), links[last].tolist(), strict=True)
+    if not out:
+        return out  # the base plan is infeasible
+    prev = first[3]
+    for size in range(n_fixed + 2, top + 1):
+        if prev.size == 0 or time.perf_counter() - start > budget_s:
+            break
+        masks, costs, last = route_layer(*args, prev, pair_ok, n_fixed, size)
         out += zip(masks.tolist(), costs.tolist(), links[last].tolist(), strict=True)
         prev = masks
     return out
+
+
+@njit(cache=True)
+def _first_layers(
+    t0: float, leg_full: NDArray[np.float64], n_on: int, on_deadline: NDArray[np.float64],
+    on_base: NDArray[np.float64], c_pick_dl: NDArray[np.float64], c_ride: NDArray[np.float64],
+    c_base: NDArray[np.float64], capacity: int, pair_ok: NDArray[np.bool_], n_fixed: int,
+    top: int,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64],
+           NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # fmt: skip
+    """`route_layer` for the base plan (size n_fixed) and, if that is feasible and
+    `top` allows, for one request more; that layer comes back empty otherwise."""
+    none = np.zeros(0, np.int64)
+    m0, c0, l0 = route_layer(t0, leg_full, n_on, on_deadline, on_base, c_pick_dl, c_ride,
+                             c_base, capacity, none, pair_ok, n_fixed, n_fixed)  # fmt: skip
+    if m0.size == 0 or top < n_fixed + 1:
+        return m0, c0, l0, none, np.zeros(0), none
+    m1, c1, l1 = route_layer(t0, leg_full, n_on, on_deadline, on_base, c_pick_dl, c_ride,
+                             c_base, capacity, m0, pair_ok, n_fixed, n_fixed + 1)  # fmt: skip
+    return m0, c0, l0, m1, c1, l1
