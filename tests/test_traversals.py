@@ -106,6 +106,35 @@ def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
     assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 4
 
 
+def test_traversal_rows_are_written_as_each_field_formats_alone(tmp_path: Path) -> None:
+    """Random chunks, with halves of a second, open traversals (no exit time yet),
+    background rows and no next link: every line is its six fields formatted one by
+    one ("%.0f" for the times) and joined by commas."""
+    rng = np.random.default_rng(2)
+    links, fleet = ["a", "b", "c:1", "d"], ["taxi0", "taxi1"]
+    for open_rows in (False, True):
+        n = 500
+        t_in = np.round(rng.uniform(60_000, 65_000, n) * 2) / 2
+        t_out = t_in + np.round(rng.uniform(0, 300, n) * 2) / 2
+        if open_rows:
+            t_out[rng.random(n) < 0.3] = np.nan
+        chunk = Traversals(rng.integers(0, 4, n), t_in, t_out, rng.integers(-1, 2, n),
+                           rng.integers(-1, 4, n), rng.random(n) < 0.5)  # fmt: skip
+        path = tmp_path / f"t{open_rows}.csv.gz"
+        append_traversals(path, chunk, links, fleet)
+        rows = gzip.decompress(path.read_bytes()).decode().splitlines()
+        assert rows[0] == "link,t_in,t_out,vehicle,next,stopped"
+        for k, row in enumerate(rows[1:]):
+            v = int(chunk.vehicle[k])
+            flag = "" if v == BACKGROUND else str(int(chunk.stopped[k]))
+            nxt = links[chunk.next_link[k]] if chunk.next_link[k] >= 0 else ""
+            want = (f"{links[chunk.link[k]]},{chunk.t_in_s[k]:.0f},{chunk.t_out_s[k]:.0f},"
+                    f"{fleet[v] if v >= 0 else ''},{nxt},{flag}")  # fmt: skip
+            assert row == want
+        assert len(rows) == n + 1
+        assert any(",nan," in row for row in rows) == open_rows
+
+
 def test_estimator_signals_by_hand() -> None:
     reading = np.array([10.0, 10.0, 10.0])
     exits = Traversals(np.array([0, 0, 1]), np.array([0.0, 50.0, 10.0]),

@@ -27,6 +27,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import libsumo
 import numpy as np
@@ -52,6 +53,15 @@ MESO_OPTIONS = [
 
 
 TAXI_TYPE = "cosim_taxi"
+
+def _compiled(name: str) -> Callable[[str], Any]:
+    """libsumo's compiled vehicle getter `name`, without the Python wrapper around it
+    (the recording calls two of them some three million times a run); the wrapper
+    where the compiled one is not there."""
+    return getattr(getattr(libsumo, "_libsumo", None), f"vehicle_{name}",
+                   getattr(libsumo.vehicle, name))  # fmt: skip
+
+
 _STOP_ACTS = re.compile(r"(pickup|dropOff) (\S+) \(([^)]*)\)")  # in a stop's actType
 
 
@@ -268,6 +278,9 @@ class SumoKernel:
         self._waiting: dict[str, set[str]] = {}  # last segment -> vehicles queued on it
         self._n_segments = np.zeros(0, np.int64)  # per link, its meso segments
         self._fastest_s: NDArray[np.float64] | None = None  # per link, at its fastest lane
+        # The same two as lists, for the recording's lookups one vehicle at a time.
+        self._fastest_list: list[float] = []
+        self._n_segments_list: list[int] = []
         self._segment_len_m = MESO_SEGMENT_M  # SUMO's own, read at `start`
         self._step_s = 1.0
         self._empty_mps: NDArray[np.float64] | None = None  # per link, SUMO's speed when empty
@@ -353,6 +366,8 @@ class SumoKernel:
         polled, due, factor = self._polled, self._due, self._speed_factor
         if self._fastest_s is None:  # the first step recorded: every vehicle is read
             self._fastest_s = self._fastest_link_s(recorder.link_index)
+            self._fastest_list = self._fastest_s.tolist()
+            self._n_segments_list = self._n_segments.tolist()
             self._step_number = round(now / self._step_s) - 1
             for x in v.getIDList():
                 polled.add(x)
@@ -381,7 +396,7 @@ class SumoKernel:
         self._mark_parked(moved)
         # A vehicle seen on a new link entered it after the last step at the earliest.
         step_s = self._step_s
-        current = recorder.current
+        current, fastest, began_s = recorder.current, self._fastest_list, now - step_s
         for x, road in moved:
             state = current.get(x)
             if state is None:  # arrived this step
@@ -390,8 +405,7 @@ class SumoKernel:
                 polled.discard(x)  # parked for good, until `_rerouted`
             elif state[2]:
                 polled.discard(x)
-                leave_s = now - step_s + self._fastest_s[state[0]] / factor.get(x, 2.0)
-                self._read_from(leave_s, x)
+                self._read_from(began_s + fastest[state[0]] / factor.get(x, 2.0), x)
         if self._meso:
             if len(moved) < len(ids):
                 same += set(ids).difference(x for x, _ in moved)
@@ -411,8 +425,8 @@ class SumoKernel:
         time it may leave its new segment, after this step's start): it queues again
         where it waited, its segment unread."""
         meso, seg_now, place, waiting = self._meso, self._segment, self._place, self._waiting
-        read_of = libsumo.vehicle.getSegmentID if meso else libsumo.vehicle.getRoadID
-        event_s = libsumo.vehicle.getLastActionTime
+        read_of = _compiled("getSegmentID" if meso else "getRoadID")
+        event_s = _compiled("getLastActionTime")
         held_by_s = now - self._step_s
         ids: list[str] = []
         roads: list[str] = []
@@ -423,8 +437,9 @@ class SumoKernel:
             gone: list[str] = []
             changed: list[tuple[str, str]] = []
             left: list[str] = []  # those gone from a segment where others wait
+            only_freed = freed - polled if meso else set()
             for x in batch:
-                if meso and x in freed and x not in polled:
+                if x in only_freed:
                     try:
                         if event_s(x) <= held_by_s:
                             held.append(x)
@@ -493,22 +508,27 @@ class SumoKernel:
         read it again (`_rerouted`), brings a vehicle's move forward.
         """
         assert self.recorder is not None and self._fastest_s is not None
-        v, polled, step_s = libsumo.vehicle, self._polled, self._step_s
+        polled, step_s = self._polled, self._step_s
         index, seg_now, place = self.recorder.link_index, self._segment, self._place
         due, first = self._due, self._step_number + 1
+        event_s, ceil, began_s = _compiled("getLastActionTime"), math.ceil, now - step_s
+        fastest, n_segments = self._fastest_list, self._n_segments_list
         for x in still:
-            then_s = v.getLastActionTime(x)
-            if then_s > now - step_s:  # its next event is still to come
+            then_s = event_s(x)
+            if then_s > began_s:  # its next event is still to come
                 polled.discard(x)
                 # `_read_from(then_s + step_s, x)`, inlined: this is most of the calls
-                number = max(math.ceil(then_s / step_s + 1.0 - 1e-6), first)
-                due.setdefault(number, []).append(x)
+                number = max(ceil(then_s / step_s + 1.0 - 1e-6), first)
+                if (queue := due.get(number)) is None:
+                    due[number] = [x]
+                else:
+                    queue.append(x)
                 continue
             seg = seg_now[x]
             edge, k, _ = place[seg]
             link = index.get(edge)
             # An internal edge (at a junction) has one segment.
-            n = int(edge.startswith(":")) if link is None else int(self._n_segments[link])
+            n = int(edge.startswith(":")) if link is None else n_segments[link]
             after = n - 1 - k
             if after == 0:
                 polled.discard(x)
@@ -516,7 +536,7 @@ class SumoKernel:
             elif after > 0 and link is not None:
                 polled.discard(x)
                 leave_s = (now - step_s
-                           + after * self._fastest_s[link] / n / self._speed_factor.get(x, 2.0))
+                           + after * fastest[link] / n / self._speed_factor.get(x, 2.0))
                 self._read_from(leave_s, x)
             else:  # not a segment we can count from: read it every step
                 polled.add(x)

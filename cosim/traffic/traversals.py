@@ -282,15 +282,15 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     lines = [",".join(TRAVERSAL_COLUMNS)] if new else []
     names = [*fleet_ids, ""]  # BACKGROUND (-1) indexes the empty name
     ids = [*link_ids, ""]  # -1 (no next link) indexes the empty name
-    flag = {True: "1", False: "0"}
-    lines += [
-        f"{link_ids[link]},{t_in:.0f},{t_out:.0f},{names[vehicle]},{ids[nxt]},"
-        f"{flag[stopped] if vehicle != BACKGROUND else ''}"
-        for link, t_in, t_out, vehicle, nxt, stopped in zip(
-            chunk.link.tolist(), chunk.t_in_s.tolist(), chunk.t_out_s.tolist(),
-            chunk.vehicle.tolist(), chunk.next_link.tolist(), chunk.stopped.tolist(),
-            strict=True)
-    ]  # fmt: skip
+    # Column by column, then joined: a third of the time of formatting row by row.
+    vehicles = chunk.vehicle.tolist()
+    flags = [("1" if stopped else "0") if vehicle != BACKGROUND else ""
+             for vehicle, stopped in zip(vehicles, chunk.stopped.tolist(), strict=True)]
+    lines += map(",".join, zip(
+        [link_ids[link] for link in chunk.link.tolist()], _whole_s(chunk.t_in_s),
+        _whole_s(chunk.t_out_s), [names[vehicle] for vehicle in vehicles],
+        [ids[nxt] for nxt in chunk.next_link.tolist()], flags, strict=True,
+    ))  # fmt: skip
     if not lines:
         return
     # Level 1, not gzip's default 9: on one run's traversals at background_scale 0.24
@@ -298,6 +298,13 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     # a file 40% larger (3.6 MB against 2.6 MB).
     with gzip.open(path, "at", compresslevel=1, encoding="utf-8", newline="") as stream:
         stream.write("\n".join(lines) + "\n")
+
+
+def _whole_s(times_s: NDArray[np.float64]) -> list[str]:
+    """Times as "%.0f" writes them (to the nearest second, ties to even)."""
+    if np.all((times_s >= 0.0) & (times_s < 2.0**53)):  # no nan or inf, no minus sign
+        return list(map(str, np.rint(times_s).astype(np.int64).tolist()))
+    return [f"{t:.0f}" for t in times_s.tolist()]
 
 
 def read_traversals(path: Path, link_index: Mapping[str, int],
