@@ -136,14 +136,15 @@ class LegTimes:
             out[:, known] = self._table[rows[known][None, :], src[:, None]]
         return out
 
-    def at_least(self, sources: ArrayLike, targets: ArrayLike) -> NDArray[np.float64]:
-        """(len(sources), len(targets)) lower bounds on the times `matrix` gives, now and
-        after any later search: beyond a full row's limit, its limit; 0 into a target
-        without a full row (a partial row's other entries bound nothing)."""
-        out = self.matrix(sources, targets)
-        rows = self._row_of[np.asarray(targets, dtype=np.int64).ravel()]
-        limit = np.where((rows < 0) | self._partial[rows], 0.0, self._limit_s[rows])
-        return np.minimum(out, limit[None, :])
+    def lower_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.int64],
+                                    NDArray[np.float64]]:  # fmt: skip
+        """The table, each link's row in it (-1: none) and per row a bound: the smaller of
+        table[row_of[t], s] and bound[row_of[t]] is no more than the time from s to t now
+        or after any later search (beyond a full row's limit, the limit; 0 for a partial
+        row, whose other entries bound nothing), and 0 is where t has no row. Valid
+        until the next `require`."""
+        rows = self._limit_s.size
+        return self._table, self._row_of, np.where(self._partial[:rows], 0.0, self._limit_s)
 
     def times(self, sources: ArrayLike, targets: ArrayLike) -> NDArray[np.float64]:
         """Time from each source to the target at the same position (inf as `matrix`)."""
@@ -168,10 +169,14 @@ class LegTimes:
         link, and a vehicle at a dropoff (or on its way along the link) is past it.
         """
         nodes = np.concatenate([np.array([start], dtype=np.int64), stops.astype(np.int64)])
-        indptr, heads, weights = self.oracle.arcs()
-        return _leg_matrix(self._table, self._row_of, nodes,
-                           -1 if n_onboard is None else n_onboard, indptr, heads, weights,
-                           float(scale))  # fmt: skip
+        return leg_matrix(*self.arrays(), nodes, -1 if n_onboard is None else n_onboard,
+                          float(scale))  # fmt: skip
+
+    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int32],
+                              NDArray[np.int32], NDArray[np.float64]]:  # fmt: skip
+        """What `leg_matrix` reads: the table, each link's row in it (-1: none) and the
+        oracle's arcs (indptr, heads, weights). Valid until the next `require`."""
+        return (self._table, self._row_of, *self.oracle.arcs())
 
     def loop_s(self, link: int) -> float:
         """The fastest way from the end of `link` round to its end again (inf if it was
@@ -183,13 +188,13 @@ class LegTimes:
 
 
 @njit(cache=True)
-def _leg_matrix(
-    table: NDArray[np.float64], row_of: NDArray[np.int64], nodes: NDArray[np.int64],
-    n_onboard: int, indptr: NDArray[np.int32], heads: NDArray[np.int32],
-    weights: NDArray[np.float64], scale: float,
+def leg_matrix(
+    table: NDArray[np.float64], row_of: NDArray[np.int64], indptr: NDArray[np.int32],
+    heads: NDArray[np.int32], weights: NDArray[np.float64], nodes: NDArray[np.int64],
+    n_onboard: int, scale: float,
 ) -> NDArray[np.float64]:  # fmt: skip
-    """`LegTimes.legs` (n_onboard -1 for none): table[row_of[b], a] from node a to b,
-    inf into the start and into a link without a row."""
+    """`LegTimes.legs` over `LegTimes.arrays()` (n_onboard -1 for none): table[row_of[b],
+    a] from node a to b, inf into the start and into a link without a row."""
     m = nodes.size
     out = np.empty((m, m))
     for a in range(m):

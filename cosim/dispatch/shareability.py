@@ -38,31 +38,26 @@ def require_onboard_legs(
     requests' stops are ever asked of these rows, so each search stops once
     those are settled. A plan reaches a candidate's pickup no sooner than the
     shortest leg into it from another of these stops, and its dropoff no sooner
-    than that plus the shortest leg into the dropoff (`at_least`: the pool's rows
-    are full). A leg from there into one of the vehicle's stops that is longer
-    than what is left to the stop's deadline fails the routing DP's deadline
+    than that plus the shortest leg into the dropoff (`LegTimes.lower_bounds`: the
+    pool's rows are full). A leg from there into one of the vehicle's stops that is
+    longer than what is left to the stop's deadline fails the routing DP's deadline
     checks however long it is, so the search need not settle it.
     """
     targets: list[int] = []
     deadlines: list[float] = []
     needed: list[NDArray[np.int64]] = []
     within: list[NDArray[np.float64]] = []
+    ends = np.array([(r.origin, r.destination) for r in snapshot.pool],
+                    dtype=np.int64).reshape(-1, 2)  # fmt: skip
+    bounds = legs.lower_bounds()
     for vi in involved:
         v = snapshot.vehicles[vi]
         if not v.onboard and not v.committed:
             continue
-        reqs = [snapshot.pool[r] for r in candidates.get(vi, [])]
         own = stop_links(v, [])
-        theirs = np.array([x for r in reqs for x in (r.origin, r.destination)], dtype=np.int64)
-        sources = np.concatenate([[v.link], own, theirs])
-        # Earliest arrival at each candidate stop after the vehicle is free (its own node
-        # left out of the shortest leg into it: a plan does not come from there).
-        into = legs.at_least(sources, theirs.tolist())
-        into[1 + own.size + np.arange(theirs.size), np.arange(theirs.size)] = np.inf
-        first = into.min(axis=0) if theirs.size else np.zeros(0)
-        pickup_s = first[0::2]
-        ahead_s = np.concatenate([np.zeros(1 + own.size),
-                                  np.stack([pickup_s, pickup_s + first[1::2]], axis=1).ravel()])
+        sources = np.concatenate([np.array([v.link], dtype=np.int64), own,
+                                  ends[candidates.get(vi, [])].ravel()])  # fmt: skip
+        ahead_s = _earliest_after_free_s(*bounds, sources, 1 + own.size)
         free_s = snapshot.t_s + v.remaining_s
         stops = [(p.request.destination, p.deadline_s) for p in v.onboard]
         for r in v.committed:
@@ -73,6 +68,29 @@ def require_onboard_legs(
             needed.append(sources)
             within.append(deadline_s - free_s - ahead_s)
     legs.require(targets, deadlines, needed, needed_within_s=within)
+
+
+@njit(cache=True)
+def _earliest_after_free_s(
+    table: NDArray[np.float64], row_of: NDArray[np.int64], bound_s: NDArray[np.float64],
+    nodes: NDArray[np.int64], n_before: int,
+) -> NDArray[np.float64]:  # fmt: skip
+    """Per node, no more than the time after the vehicle is free that a plan reaches it:
+    0 for the first `n_before` (the vehicle and its own stops); for a request's pickup
+    and dropoff after them, the shortest leg into the pickup from another node, and
+    that plus the shortest leg into the dropoff from another node. A leg beyond its
+    row's search counts as the row's limit (`LegTimes.lower_bounds`)."""
+    out = np.zeros(nodes.size)
+    for b in range(n_before, nodes.size):
+        row = row_of[nodes[b]]
+        best = np.inf
+        for a in range(nodes.size):
+            if a != b:
+                best = min(best, table[row, nodes[a]] if row >= 0 else 0.0)
+        if row >= 0:
+            best = min(best, bound_s[row])
+        out[b] = best if (b - n_before) % 2 == 0 else out[b - 1] + best
+    return out
 
 
 def reachable_vehicles(

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from cosim.dispatch.legs import LegTimes
+from cosim.dispatch.legs import LegTimes, leg_matrix
 from cosim.dispatch.model import Onboard, Request, Snapshot, Stop, Vehicle
 from cosim.dispatch.routing import (
     Problem,
@@ -189,35 +189,32 @@ def _grow(
     `pool_index`, layer by layer from the base plan (mask 0), which comes first if it
     is feasible."""
     start = time.perf_counter()
-    on = vehicle.onboard
-    fixed = vehicle.committed  # their stops come first, as in `stop_links`
-    index = np.asarray(pool_index, dtype=np.int64)
-    stops = np.concatenate([stop_links(vehicle, []), pool.ends[index].ravel()])
-    leg_full = legs.legs(vehicle.link, stops, n_onboard=len(on), scale=vehicle.slowness)
-    links = np.concatenate([np.array([vehicle.link], dtype=np.int64), stops])
-    n_fixed = len(fixed)
-    n = n_fixed + index.size
-    pair_ok = np.zeros((n, n), dtype=np.bool_)  # the committed requests pair with none
-    pair_ok[n_fixed:, n_fixed:] = shareable[index[:, None], index[None, :]]
-    args = (
-        t_now_s + vehicle.remaining_s, leg_full, len(on),
-        np.array([p.deadline_s for p in on], dtype=np.float64),
-        np.array([p.request.cost_base_s for p in on], dtype=np.float64),
-        np.concatenate([[r.latest_pickup_s for r in fixed], pool.latest_pickup_s[index]]),
-        np.concatenate([[r.max_ride_s for r in fixed], pool.max_ride_s[index]]),
-        np.concatenate([[r.cost_base_s for r in fixed], pool.cost_base_s[index]]),
-        vehicle.capacity,
-    )  # fmt: skip
-    top = max(n_fixed, min(size_cap, n))
+    on, fixed = vehicle.onboard, vehicle.committed
+    n_fixed, index = len(fixed), np.asarray(pool_index, dtype=np.int64)
+    top = max(n_fixed, min(size_cap, n_fixed + index.size))
+    t0_s = t_now_s + vehicle.remaining_s
+    mine = np.array([(p.request.destination, p.deadline_s, p.request.cost_base_s) for p in on],
+                    dtype=np.float64).reshape(-1, 3)  # fmt: skip
+    kept = np.array([(r.origin, r.destination, r.latest_pickup_s, r.max_ride_s, r.cost_base_s)
+                     for r in fixed], dtype=np.float64).reshape(-1, 5)  # fmt: skip
     # The base plan and, if it is feasible, the single additions: no budget between them.
-    first = _first_layers(*args, pair_ok, n_fixed, top)
+    links, leg_full, pair_ok, pick_dl, ride, base, m0, c0, l0, m1, c1, l1 = _vehicle_layers(
+        vehicle.link, t0_s, vehicle.slowness, vehicle.capacity, top,
+        mine[:, 0].astype(np.int64), np.ascontiguousarray(mine[:, 1]),
+        np.ascontiguousarray(mine[:, 2]), kept[:, :2].astype(np.int64),
+        np.ascontiguousarray(kept[:, 2]), np.ascontiguousarray(kept[:, 3]),
+        np.ascontiguousarray(kept[:, 4]), index, pool.ends, pool.latest_pickup_s,
+        pool.max_ride_s, pool.cost_base_s, shareable, *legs.arrays(),
+    )  # fmt: skip
     out: list[tuple[int, float, int]] = []
-    for masks, costs, last in (first[:3], first[3:]):
+    for masks, costs, last in ((m0, c0, l0), (m1, c1, l1)):
         # A plan without stops ends where the vehicle is: its last node is 0, links[0].
         out += zip(masks.tolist(), costs.tolist(), links[last].tolist(), strict=True)
     if not out:
         return out  # the base plan is infeasible
-    prev = first[3]
+    args = (t0_s, leg_full, len(on), np.ascontiguousarray(mine[:, 1]),
+            np.ascontiguousarray(mine[:, 2]), pick_dl, ride, base, vehicle.capacity)
+    prev = m1
     for size in range(n_fixed + 2, top + 1):
         if prev.size == 0 or time.perf_counter() - start > budget_s:
             break
@@ -225,6 +222,48 @@ def _grow(
         out += zip(masks.tolist(), costs.tolist(), links[last].tolist(), strict=True)
         prev = masks
     return out
+
+
+@njit(cache=True)
+def _vehicle_layers(
+    link: int, t0: float, slowness: float, capacity: int, top: int,
+    on_dest: NDArray[np.int64], on_deadline: NDArray[np.float64], on_base: NDArray[np.float64],
+    c_ends: NDArray[np.int64], c_pick_dl: NDArray[np.float64], c_ride: NDArray[np.float64],
+    c_base: NDArray[np.float64], index: NDArray[np.int64], p_ends: NDArray[np.int64],
+    p_pick_dl: NDArray[np.float64], p_ride: NDArray[np.float64], p_base: NDArray[np.float64],
+    shareable: NDArray[np.bool_], table: NDArray[np.float64], row_of: NDArray[np.int64],
+    indptr: NDArray[np.int32], heads: NDArray[np.int32], weights: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
+           NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64],
+           NDArray[np.int64], NDArray[np.int64], NDArray[np.float64],
+           NDArray[np.int64]]:  # fmt: skip
+    """One vehicle's problem for `route_layer` and its first two layers (`_first_layers`):
+    its nodes' links (the vehicle's, then `stop_links`' order with the pool requests
+    `index` after the committed ones `c_*`), leg matrix, pairs, the requests' limits
+    and costs, then the layers' masks, costs and last nodes."""
+    n_on, n_fixed, n_c = on_dest.size, c_pick_dl.size, index.size
+    n = n_fixed + n_c
+    links = np.empty(1 + n_on + 2 * n, np.int64)
+    links[0] = link
+    links[1:1 + n_on] = on_dest
+    pick_dl, ride, base = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        if i < n_fixed:
+            o, d = c_ends[i, 0], c_ends[i, 1]
+            pick_dl[i], ride[i], base[i] = c_pick_dl[i], c_ride[i], c_base[i]
+        else:
+            r = index[i - n_fixed]
+            o, d = p_ends[r, 0], p_ends[r, 1]
+            pick_dl[i], ride[i], base[i] = p_pick_dl[r], p_ride[r], p_base[r]
+        links[1 + n_on + 2 * i], links[2 + n_on + 2 * i] = o, d
+    leg_full = leg_matrix(table, row_of, indptr, heads, weights, links, n_on, slowness)
+    pair_ok = np.zeros((n, n), np.bool_)  # the committed requests pair with none
+    for a in range(n_c):
+        for b in range(n_c):
+            pair_ok[n_fixed + a, n_fixed + b] = shareable[index[a], index[b]]
+    m0, c0, l0, m1, c1, l1 = _first_layers(t0, leg_full, n_on, on_deadline, on_base, pick_dl,
+                                           ride, base, capacity, pair_ok, n_fixed, top)
+    return links, leg_full, pair_ok, pick_dl, ride, base, m0, c0, l0, m1, c1, l1
 
 
 @njit(cache=True)
