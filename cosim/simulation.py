@@ -197,6 +197,7 @@ class EpochLoop:
             if o == d:  # no ride to give: never sent to SUMO
                 self.emit(Rejected(begin, rid, SAME_LINK))
         self.link_index = {lid: i for i, lid in enumerate(ids)}
+        self._length_m: list[float] = graph.length_m.tolist()
         (self.out / TRAVERSALS_FILE).unlink(missing_ok=True)  # an earlier run's, appended to
         if cfg.traffic.route_files:  # the user's own scenario is the background
             routes = user_background(cfg.traffic.route_files, demand.net_path,
@@ -569,30 +570,32 @@ class EpochLoop:
         )
 
     def _snapshot(self, taxis: list[Taxi], t_s: float) -> Snapshot:
-        graph = self.plan_oracle.graph
-        link_time = self.plan_oracle.link_time_s
+        # Lists, not arrays: read one taxi at a time.
+        length_m, link_time = self._length_m, self.plan_oracle.link_time_s.tolist()
         committed = self.ledger.committed_to()
+        capacity, slowness, index = self.config.fleet.capacity, self.slowness, self.link_index
         vehicles = []
         for tx in taxis:
-            link = self.link_index.get(tx.edge)
+            link = index.get(tx.edge)
             if link is None:
                 continue  # off the link graph this step (it will be back next epoch)
-            frac = min(max(tx.pos_m / max(graph.length_m[link], 1e-9), 0.0), 1.0)
+            frac = min(max(tx.pos_m / max(length_m[link], 1e-9), 0.0), 1.0)
             onboard = []
             for p in tx.persons:
                 rid = self.request_of.get(p)
                 if rid is not None and self.ledger[rid].state is State.ONBOARD:
                     r = self.ledger[rid]
                     onboard.append(Onboard(self._request(r), r.t_pickup_s))
+            slow = slowness.get(tx.id, 1.0)
             vehicles.append(
                 Vehicle(
                     tx.id,
                     link,
-                    (1.0 - frac) * float(link_time[link]) * self.slowness.get(tx.id, 1.0),
-                    self.config.fleet.capacity,
+                    (1.0 - frac) * link_time[link] * slow,
+                    capacity,
                     tuple(onboard),
                     tuple(self._request(r) for r in committed.get(tx.id, [])),
-                    self.slowness.get(tx.id, 1.0),
+                    slow,
                 )
             )
         pool = tuple(self._request(r) for r in self.ledger.in_state(State.WAITING))

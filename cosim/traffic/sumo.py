@@ -397,6 +397,7 @@ class SumoKernel:
         # A vehicle seen on a new link entered it after the last step at the earliest.
         step_s = self._step_s
         current, fastest, began_s = recorder.current, self._fastest_list, now - step_s
+        ceil, first = math.ceil, self._step_number + 1
         for x, road in moved:
             state = current.get(x)
             if state is None:  # arrived this step
@@ -405,7 +406,13 @@ class SumoKernel:
                 polled.discard(x)  # parked for good, until `_rerouted`
             elif state[2]:
                 polled.discard(x)
-                self._read_from(began_s + fastest[state[0]] / factor.get(x, 2.0), x)
+                # `_read_from`, inlined (half a million calls a run)
+                leave_s = began_s + fastest[state[0]] / factor.get(x, 2.0)
+                step = max(ceil(leave_s / step_s - 1e-6), first)
+                if (queue := due.get(step)) is None:
+                    due[step] = [x]
+                else:
+                    queue.append(x)
         if self._meso:
             if len(moved) < len(ids):
                 same += set(ids).difference(x for x, _ in moved)
@@ -537,7 +544,11 @@ class SumoKernel:
                 polled.discard(x)
                 leave_s = (now - step_s
                            + after * fastest[link] / n / self._speed_factor.get(x, 2.0))
-                self._read_from(leave_s, x)
+                step = max(ceil(leave_s / step_s - 1e-6), first)  # `_read_from`, inlined
+                if (queue := due.get(step)) is None:
+                    due[step] = [x]
+                else:
+                    queue.append(x)
             else:  # not a segment we can count from: read it every step
                 polled.add(x)
 

@@ -113,8 +113,12 @@ class TraversalRecorder:
                 arrived: Iterable[str] = ()) -> list[tuple[str, str]]:  # fmt: skip
         """One step: each vehicle's road now; `arrived` left the simulation this step.
         Returns the (vehicle, road) of those first seen on a link, or on a new one."""
-        current, index = self.current, self.link_index
+        current, index, fleet, holds = self.current, self.link_index, self.fleet, self._holds_stop
         moved: list[tuple[str, str]] = []
+        # Bound once: this loop sees a million segment changes a run.
+        add_link, add_in, add_out = self._link.append, self._t_in.append, self._t_out.append
+        add_vehicle, add_next = self._vehicle.append, self._next.append
+        add_stopped, known = self._stopped.append, self.fleet_stops_known
         for vehicle, road in zip(vehicles, roads, strict=True):
             link = index.get(road)
             if link is None:
@@ -125,13 +129,15 @@ class TraversalRecorder:
                 moved.append((vehicle, road))
             elif now[0] != link:
                 if now[2]:
-                    self._link.append(now[0])
-                    self._t_in.append(now[1])
-                    self._t_out.append(t_s)
-                    self._vehicle.append(self.fleet.get(vehicle, BACKGROUND))
-                    self._next.append(link)
-                    self._stopped.append(self._stopped_now(vehicle))
-                self._holds_stop.discard(vehicle)
+                    add_link(now[0])
+                    add_in(now[1])
+                    add_out(t_s)
+                    taxi = fleet.get(vehicle, BACKGROUND)
+                    add_vehicle(taxi)
+                    add_next(link)
+                    # `_stopped_now`, inlined
+                    add_stopped(taxi != BACKGROUND and (not known or vehicle in holds))
+                holds.discard(vehicle)
                 current[vehicle] = (link, t_s, True)
                 moved.append((vehicle, road))
         for vehicle in arrived:
