@@ -193,18 +193,18 @@ def _grow(
     n_fixed, index = len(fixed), np.asarray(pool_index, dtype=np.int64)
     top = max(n_fixed, min(size_cap, n_fixed + index.size))
     t0_s = t_now_s + vehicle.remaining_s
+    # One array per group, split in columns (a link index is exact as a float).
     mine = np.array([(p.request.destination, p.deadline_s, p.request.cost_base_s) for p in on],
-                    dtype=np.float64).reshape(-1, 3)  # fmt: skip
+                    dtype=np.float64).reshape(-1, 3).T.copy()  # fmt: skip
     kept = np.array([(r.origin, r.destination, r.latest_pickup_s, r.max_ride_s, r.cost_base_s)
-                     for r in fixed], dtype=np.float64).reshape(-1, 5)  # fmt: skip
+                     for r in fixed], dtype=np.float64).reshape(-1, 5).T.copy()  # fmt: skip
+    on_deadline_s, on_base_s = mine[1], mine[2]
     # The base plan and, if it is feasible, the single additions: no budget between them.
     links, leg_full, pair_ok, pick_dl, ride, base, m0, c0, l0, m1, c1, l1 = _vehicle_layers(
-        vehicle.link, t0_s, vehicle.slowness, vehicle.capacity, top,
-        mine[:, 0].astype(np.int64), np.ascontiguousarray(mine[:, 1]),
-        np.ascontiguousarray(mine[:, 2]), kept[:, :2].astype(np.int64),
-        np.ascontiguousarray(kept[:, 2]), np.ascontiguousarray(kept[:, 3]),
-        np.ascontiguousarray(kept[:, 4]), index, pool.ends, pool.latest_pickup_s,
-        pool.max_ride_s, pool.cost_base_s, shareable, *legs.arrays(),
+        vehicle.link, t0_s, vehicle.slowness, vehicle.capacity, top, mine[0].astype(np.int64),
+        on_deadline_s, on_base_s, np.ascontiguousarray(kept[:2].T, dtype=np.int64), kept[2],
+        kept[3], kept[4], index, pool.ends, pool.latest_pickup_s, pool.max_ride_s,
+        pool.cost_base_s, shareable, *legs.arrays(),
     )  # fmt: skip
     out: list[tuple[int, float, int]] = []
     for masks, costs, last in ((m0, c0, l0), (m1, c1, l1)):
@@ -212,8 +212,8 @@ def _grow(
         out += zip(masks.tolist(), costs.tolist(), links[last].tolist(), strict=True)
     if not out:
         return out  # the base plan is infeasible
-    args = (t0_s, leg_full, len(on), np.ascontiguousarray(mine[:, 1]),
-            np.ascontiguousarray(mine[:, 2]), pick_dl, ride, base, vehicle.capacity)
+    args = (t0_s, leg_full, len(on), on_deadline_s, on_base_s, pick_dl, ride, base,
+            vehicle.capacity)
     prev = m1
     for size in range(n_fixed + 2, top + 1):
         if prev.size == 0 or time.perf_counter() - start > budget_s:
