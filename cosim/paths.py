@@ -169,7 +169,7 @@ class TravelTimeOracle:
         out: FloatArray | None = None, rows: ArrayLike | None = None,
         needed_within_s: Sequence[ArrayLike] | None = None,
     ) -> FloatArray:  # fmt: skip
-        """Like `to_links`, with a limit per target (compiled binary-heap Dijkstra).
+        """Like `to_links`, with a limit per target (a compiled Dijkstra, 4-ary heap).
 
         With `out` (an (m, n_links) table) and `rows` (a distinct row index per target),
         each target's times are written into its row of `out`, which is returned: a
@@ -388,7 +388,7 @@ def heap_push(
 
 # The deadline searches keep a 4-ary heap: half as deep as a binary one, and its four
 # children sit side by side. On the default run's searches into the stops of vehicles
-# with passengers, it took 142 us a search against 190 us for the binary heap (both
+# with passengers, it took 153 us a search against 190 us for the binary heap (both
 # cores). `path_search` keeps the binary heap: a tie broken otherwise may change a path.
 @njit(cache=True, inline="always")
 def heap4_pop(

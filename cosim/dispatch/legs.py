@@ -138,10 +138,10 @@ class LegTimes:
 
     def lower_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.int64],
                                     NDArray[np.float64]]:  # fmt: skip
-        """The table, each link's row in it (-1: none) and per row a bound: the smaller of
-        table[row_of[t], s] and bound[row_of[t]] is no more than the time from s to t now
-        or after any later search (beyond a full row's limit, the limit; 0 for a partial
-        row, whose other entries bound nothing), and 0 is where t has no row. Valid
+        """(table, row_of, cap): a lower bound on the time from s into t, now and after
+        any later search, is min(table[row_of[t], s], cap[row_of[t]]), or 0 where t has
+        no row (row_of -1). A full row's cap is its limit (it is exact up to there and
+        longer beyond); a partial row's is 0 (its other entries bound nothing). Valid
         until the next `require`."""
         rows = self._limit_s.size
         return self._table, self._row_of, np.where(self._partial[:rows], 0.0, self._limit_s)

@@ -54,12 +54,16 @@ MESO_OPTIONS = [
 
 TAXI_TYPE = "cosim_taxi"
 
+
 def _compiled(name: str) -> Callable[[str], Any]:
     """libsumo's compiled vehicle getter `name`, without the Python wrapper around it
-    (the recording calls two of them some three million times a run); the wrapper
-    where the compiled one is not there."""
-    return getattr(getattr(libsumo, "_libsumo", None), f"vehicle_{name}",
-                   getattr(libsumo.vehicle, name))  # fmt: skip
+    (the recording calls two of them some three million times a run). Where there is
+    none, or the wrapper has been replaced (a test counting calls, say), the getter
+    that `libsumo.vehicle` has."""
+    wrapper = getattr(libsumo.vehicle, name)
+    fast = getattr(getattr(libsumo, "_libsumo", None), f"vehicle_{name}", None)
+    stock = getattr(wrapper, "__module__", None) == libsumo.vehicle.__module__
+    return fast if fast is not None and stock else wrapper
 
 
 _STOP_ACTS = re.compile(r"(pickup|dropOff) (\S+) \(([^)]*)\)")  # in a stop's actType
