@@ -288,7 +288,8 @@ def append_traversals(path: Path, chunk: Traversals, link_ids: Sequence[str],
     lines = [",".join(TRAVERSAL_COLUMNS)] if new else []
     names = [*fleet_ids, ""]  # BACKGROUND (-1) indexes the empty name
     ids = [*link_ids, ""]  # -1 (no next link) indexes the empty name
-    # Column by column, then joined: a third of the time of formatting row by row.
+    # Column by column, then joined: in a profile of the default run this writer took
+    # 0.74 s, against 0.88 s for one f-string a row.
     vehicles = chunk.vehicle.tolist()
     flags = [("1" if stopped else "0") if vehicle != BACKGROUND else ""
              for vehicle, stopped in zip(vehicles, chunk.stopped.tolist(), strict=True)]
