@@ -15,6 +15,7 @@ from cosim.dispatch.legs import LegTimes
 from cosim.dispatch.model import Snapshot
 from cosim.dispatch.policies import make_policy
 from cosim.dispatch.shareability import (
+    candidates_by_vehicle,
     reachable_vehicles,
     request_pairs,
     require_onboard_legs,
@@ -147,11 +148,7 @@ def test_trip_enumeration_finds_every_feasible_trip(oracle, trip_ends) -> None:
     snap = small_snapshot(oracle, trip_ends, 3, n_vehicles=60, n_new=16)
     legs = LegTimes(oracle, snap.t_s)
     require_pool_legs(snap, legs)
-    reach = reachable_vehicles(snap, legs)
-    candidates: dict[int, list[int]] = {}
-    for ri, vs in enumerate(reach):
-        for vi in vs.tolist():
-            candidates.setdefault(vi, []).append(ri)
+    candidates = candidates_by_vehicle(reachable_vehicles(snap, legs))
     involved = sorted(candidates)
     require_onboard_legs(snap, involved, candidates, legs)
     pairs = request_pairs(snap, legs, capacity=4)
@@ -314,11 +311,7 @@ def test_onboard_searches_cut_at_what_a_plan_can_use_give_the_same_trips(
         for exact in (False, True):
             legs = LegTimes(oracle, snap.t_s)
             require_pool_legs(snap, legs)
-            reach = reachable_vehicles(snap, legs)
-            candidates: dict[int, list[int]] = {}
-            for ri, vs in enumerate(reach):
-                for vi in vs.tolist():
-                    candidates.setdefault(vi, []).append(ri)
+            candidates = candidates_by_vehicle(reachable_vehicles(snap, legs))
             involved = sorted(candidates)
             if exact:  # the same rows to the same deadlines (they set the timed legs)
                 mine = [snap.vehicles[vi] for vi in involved]

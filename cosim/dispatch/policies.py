@@ -28,6 +28,7 @@ from cosim.dispatch.model import Plan, Snapshot
 from cosim.dispatch.rebalance import rebalance
 from cosim.dispatch.registry import policy_spec
 from cosim.dispatch.shareability import (
+    candidates_by_vehicle,
     reachable_vehicles,
     request_pairs,
     require_onboard_legs,
@@ -114,10 +115,7 @@ class Dispatcher:
         t = time.perf_counter()
         cap = cfg.max_vehicles_per_request or None
         reach = reachable_vehicles(snapshot, legs, max_vehicles=cap)
-        candidates: dict[int, list[int]] = {}
-        for ri, vs in enumerate(reach):
-            for vi in vs.tolist():
-                candidates.setdefault(vi, []).append(ri)
+        candidates = candidates_by_vehicle(reach)
         # Vehicles nobody can use and with nothing to give up keep their current plans.
         previously = set(snapshot.assigned.values())
         involved = sorted(

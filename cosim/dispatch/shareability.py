@@ -108,6 +108,16 @@ def reachable_vehicles(
     return out
 
 
+def candidates_by_vehicle(reach: list[NDArray[np.int64]]) -> dict[int, list[int]]:
+    """`reachable_vehicles` turned round: per vehicle, the pool requests it can reach,
+    in pool order."""
+    candidates: dict[int, list[int]] = {}
+    for ri, vs in enumerate(reach):
+        for vi in vs.tolist():
+            candidates.setdefault(vi, []).append(ri)
+    return candidates
+
+
 def pair_feasible(a: Request, b: Request, legs: LegTimes, t_now_s: float, capacity: int) -> bool:
     """Whether an empty vehicle at either origin, now, could serve both requests, by the
     routing DP (`request_pairs` decides the same for many pairs at once)."""
