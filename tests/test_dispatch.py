@@ -3,6 +3,7 @@ the KL term against eq. 19 by hand, and invariants over synthetic snapshots."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -14,6 +15,7 @@ from cosim.dispatch.assignment import assign, kl_costs
 from cosim.dispatch.legs import LegTimes
 from cosim.dispatch.model import Snapshot
 from cosim.dispatch.policies import make_policy
+from cosim.dispatch.routing import stop_links
 from cosim.dispatch.shareability import (
     candidates_by_vehicle,
     reachable_vehicles,
@@ -289,6 +291,33 @@ def test_zero_weight_is_exactly_reactive(oracle, trip_ends) -> None:
     assert kl.record.objective != reactive.record.objective
 
 
+def _trips_cut_and_exact(snap: Snapshot, oracle: TravelTimeOracle):
+    """The epoch's trips (with the rv count) from the onboard searches as cut by
+    `require_onboard_legs`, and from the same rows searched in full to the same
+    deadlines; with both legs, the candidates and the involved vehicles."""
+    found = []
+    for exact in (False, True):
+        legs = LegTimes(oracle, snap.t_s)
+        require_pool_legs(snap, legs)
+        candidates = candidates_by_vehicle(reachable_vehicles(snap, legs))
+        involved = sorted(candidates)
+        if exact:  # the same rows to the same deadlines (they set the timed legs)
+            mine = [snap.vehicles[vi] for vi in involved]
+            own = [(p.request.destination, p.deadline_s) for v in mine for p in v.onboard]
+            own += [x for v in mine for r in v.committed
+                    for x in ((r.origin, r.latest_pickup_s),
+                              (r.destination, r.latest_dropoff_s))]  # fmt: skip
+            legs.require([link for link, _ in own], [dl for _, dl in own])
+            full = legs
+        else:
+            require_onboard_legs(snap, involved, candidates, legs)
+            cut = legs
+        pairs = request_pairs(snap, legs, capacity=4)
+        trips, n_rv = enumerate_trips(snap, legs, involved, candidates, pairs)
+        found.append((sorted(trips, key=lambda t: (t.vehicle, t.requests)), n_rv))
+    return found, cut, full, candidates, involved
+
+
 @pytest.mark.parametrize("varying", [False, True])
 def test_onboard_searches_cut_at_what_a_plan_can_use_give_the_same_trips(
     style_graph, trip_ends, varying
@@ -307,26 +336,7 @@ def test_onboard_searches_cut_at_what_a_plan_can_use_give_the_same_trips(
     n_cut = n_trips = 0
     for seed in range(4):
         snap = small_snapshot(oracle, trip_ends, seed, n_vehicles=120, n_new=40)
-        found = []
-        for exact in (False, True):
-            legs = LegTimes(oracle, snap.t_s)
-            require_pool_legs(snap, legs)
-            candidates = candidates_by_vehicle(reachable_vehicles(snap, legs))
-            involved = sorted(candidates)
-            if exact:  # the same rows to the same deadlines (they set the timed legs)
-                mine = [snap.vehicles[vi] for vi in involved]
-                own = [(p.request.destination, p.deadline_s) for v in mine for p in v.onboard]
-                own += [x for v in mine for r in v.committed
-                        for x in ((r.origin, r.latest_pickup_s),
-                                  (r.destination, r.latest_dropoff_s))]  # fmt: skip
-                legs.require([link for link, _ in own], [dl for _, dl in own])
-                full = legs
-            else:
-                require_onboard_legs(snap, involved, candidates, legs)
-                cut = legs
-            pairs = request_pairs(snap, legs, capacity=4)
-            trips, n_rv = enumerate_trips(snap, legs, involved, candidates, pairs)
-            found.append((sorted(trips, key=lambda t: (t.vehicle, t.requests)), n_rv))
+        found, cut, full, candidates, involved = _trips_cut_and_exact(snap, oracle)
         assert found[0] == found[1]
         n_trips += len(found[0][0])
         for vi in involved:  # legs from the candidates' stops into the vehicle's stops
@@ -339,6 +349,72 @@ def test_onboard_searches_cut_at_what_a_plan_can_use_give_the_same_trips(
                 n_cut += int((a != b).sum())
                 assert np.all(a >= b)
     assert n_trips > 200 and n_cut > 0
+
+
+def _earliest_s(legs: LegTimes, nodes: np.ndarray, n_before: int) -> np.ndarray:
+    """After the vehicle is free, no later than a plan reaches each node: 0 for the
+    vehicle and its stops, then per request the shortest leg into its pickup from
+    another node, and that plus the same into its dropoff. A full row's times beyond
+    its limit are at least its limit; a node without a row bounds nothing."""
+    _, row_of, cap = legs.lower_bounds()
+    m = legs.matrix(nodes, nodes)
+    out = np.zeros(nodes.size)
+    for b in range(n_before, nodes.size):
+        row = row_of[nodes[b]]
+        best = 0.0 if row < 0 else min(min(np.delete(m[:, b], b)), cap[row])
+        out[b] = best if (b - n_before) % 2 == 0 else out[b - 1] + best
+    return out
+
+
+def test_onboard_cut_after_a_pool_row_is_timed_anew(style_graph, trip_ends) -> None:
+    """A passenger's dropoff on a candidate's pickup link, due after that pickup's
+    deadline, searches the pool's row again to the later deadline. With link times
+    that fall over the window the row's times fall with it, so the bounds the cut
+    rests on are taken from the row as searched again: the trips are still those
+    with every row in full, and every leg into a passenger's stop that a plan could
+    use in time is exact."""
+    oracle = TravelTimeOracle(style_graph)
+    base = oracle.link_time_s[:, None]
+    oracle.set_time_dependent(base * np.geomspace(4.0, 0.25, 12)[None, :],
+                              t0_s=61_800.0, bin_s=60.0)  # fmt: skip
+    n_moved = n_usable = 0
+    # Seed 24 holds a leg that bounds taken before the row is timed anew cut short
+    # (found by a search over seeds 0-29: it is rare, and changes no trip there).
+    for seed in (0, 1, 24):
+        snap = small_snapshot(oracle, trip_ends, seed, n_vehicles=200, n_new=60)
+        legs = LegTimes(oracle, snap.t_s)
+        require_pool_legs(snap, legs)
+        vehicles = list(snap.vehicles)
+        for vi, mine in candidates_by_vehicle(reachable_vehicles(snap, legs)).items():
+            v = vehicles[vi]
+            if not v.onboard:
+                continue
+            r, p = snap.pool[mine[-1]], v.onboard[0]
+            due_s = r.latest_pickup_s + 240.0
+            moved = dataclasses.replace(p.request, destination=r.origin,
+                                        max_ride_s=due_s - p.t_pickup_s)  # fmt: skip
+            vehicles[vi] = dataclasses.replace(
+                v, onboard=(dataclasses.replace(p, request=moved), *v.onboard[1:])
+            )
+            n_moved += 1
+        snap = dataclasses.replace(snap, vehicles=tuple(vehicles))
+        found, cut, full, candidates, involved = _trips_cut_and_exact(snap, oracle)
+        assert found[0] == found[1]
+        # What the cut promises, against the full rows and the bounds they give: a leg
+        # from a source into a stop that a plan could use in time is exact.
+        ends = np.array([(r.origin, r.destination) for r in snap.pool]).reshape(-1, 2)
+        for vi in involved:
+            v = snap.vehicles[vi]
+            own = stop_links(v, [])
+            sources = np.concatenate([[v.link], own, ends[candidates[vi]].ravel()])
+            ahead_s = _earliest_s(full, sources, 1 + own.size)
+            for p in v.onboard:
+                a = cut.times(sources, np.full(sources.size, p.request.destination))
+                b = full.times(sources, np.full(sources.size, p.request.destination))
+                usable = b <= p.deadline_s - snap.t_s - v.remaining_s - ahead_s
+                assert np.array_equal(a[usable], b[usable]) and np.all(a >= b)
+                n_usable += int(usable.sum())
+    assert n_moved > 60 and n_usable > 1000
 
 
 def test_leg_matrices_are_the_rows_read_directly() -> None:

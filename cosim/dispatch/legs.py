@@ -117,6 +117,10 @@ class LegTimes:
                 self._limit_s[self._row[link]] = best[link]
                 self._partial[self._row[link]] = is_partial
 
+    def has_row(self, link: int) -> bool:
+        """Whether times into `link` have been searched (its deadline had not passed)."""
+        return link in self._row
+
     def into(self, link: int) -> NDArray[np.float64]:
         """Time from every link to `link` (inf beyond its search limit, and everywhere if
         it was never required: its deadline had passed)."""
@@ -138,11 +142,12 @@ class LegTimes:
 
     def lower_bounds(self) -> tuple[NDArray[np.float64], NDArray[np.int64],
                                     NDArray[np.float64]]:  # fmt: skip
-        """(table, row_of, cap): a lower bound on the time from s into t, now and after
-        any later search, is min(table[row_of[t], s], cap[row_of[t]]), or 0 where t has
-        no row (row_of -1). A full row's cap is its limit (it is exact up to there and
-        longer beyond); a partial row's is 0 (its other entries bound nothing). Valid
-        until the next `require`."""
+        """(table, row_of, cap): a lower bound on the time from s into t is
+        min(table[row_of[t], s], cap[row_of[t]]), or 0 where t has no row (row_of -1). A
+        full row's cap is its limit (it is exact up to there and longer beyond); a
+        partial row's is 0 (its other entries bound nothing). Valid until the next
+        `require`: with time-dependent link times a row searched again to a later
+        deadline is timed anew, and its times may fall."""
         rows = self._limit_s.size
         return self._table, self._row_of, np.where(self._partial[:rows], 0.0, self._limit_s)
 

@@ -42,7 +42,24 @@ def require_onboard_legs(
     pool's rows are full). A leg from there into one of the vehicle's stops that is
     longer than what is left to the stop's deadline fails the routing DP's deadline
     checks however long it is, so the search need not settle it.
+
+    A stop on a link that already has a row (a pool request's) is searched in full
+    first: with time-dependent link times a row searched again to a later deadline
+    is timed anew, and its times may fall, so the bounds are taken after it.
     """
+    stops_of: dict[int, list[tuple[int, float]]] = {}
+    for vi in involved:
+        v = snapshot.vehicles[vi]
+        stops = [(p.request.destination, p.deadline_s) for p in v.onboard]
+        for r in v.committed:
+            stops += [(r.origin, r.latest_pickup_s), (r.destination, r.latest_dropoff_s)]
+        if stops:
+            stops_of[vi] = stops
+    # A link that has a row is searched in full whatever `needed` says (`require`).
+    again = [(link, dl) for stops in stops_of.values() for link, dl in stops
+             if legs.has_row(link)]  # fmt: skip
+    if again:
+        legs.require([link for link, _ in again], [dl for _, dl in again])
     targets: list[int] = []
     deadlines: list[float] = []
     needed: list[NDArray[np.int64]] = []
@@ -50,19 +67,16 @@ def require_onboard_legs(
     ends = np.array([(r.origin, r.destination) for r in snapshot.pool],
                     dtype=np.int64).reshape(-1, 2)  # fmt: skip
     bounds = legs.lower_bounds()
-    for vi in involved:
+    for vi, stops in stops_of.items():
         v = snapshot.vehicles[vi]
-        if not v.onboard and not v.committed:
-            continue
         own = stop_links(v, [])
         sources = np.concatenate([np.array([v.link], dtype=np.int64), own,
                                   ends[candidates.get(vi, [])].ravel()])  # fmt: skip
         ahead_s = _earliest_after_free_s(*bounds, sources, 1 + own.size)
         free_s = snapshot.t_s + v.remaining_s
-        stops = [(p.request.destination, p.deadline_s) for p in v.onboard]
-        for r in v.committed:
-            stops += [(r.origin, r.latest_pickup_s), (r.destination, r.latest_dropoff_s)]
         for link, deadline_s in stops:
+            if legs.has_row(link):
+                continue
             targets.append(link)
             deadlines.append(deadline_s)
             needed.append(sources)
