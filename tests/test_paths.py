@@ -177,8 +177,8 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
 @pytest.mark.parametrize("seed", range(5))
 def test_both_heaps_pop_in_sorted_order(seed: int) -> None:
     """Pushes and pops interleaved at random, with repeated keys: every pop is the
-    smallest key left (a sorted list kept beside the heap says which), on the binary
-    and on the 4-ary heap."""
+    smallest key left, with a value pushed with that key (a list of the pairs kept
+    beside the heap says which), on the binary and on the 4-ary heap."""
     from cosim.paths import heap4_pop, heap4_push, heap_pop, heap_push
 
     rng = np.random.default_rng(seed)
@@ -189,11 +189,12 @@ def test_both_heaps_pop_in_sorted_order(seed: int) -> None:
             if size < heap_d.size and (not left or rng.random() < 0.55):
                 key = float(rng.integers(0, 200)) / 4
                 size = push(heap_d, heap_v, size, key, step)
-                left.append(key)
+                left.append((key, step))
             else:
                 d, v, size = pop(heap_d, heap_v, size)
-                left.sort()
-                assert d == left.pop(0) and v >= 0
+                # The smallest key, with a value pushed with it (ties pop in any order).
+                assert d == min(left)[0]
+                left.remove((d, v))
         assert size == len(left)
 
 

@@ -83,7 +83,8 @@ class Vehicle:
     committed: tuple[Request, ...] = ()
     # How much longer than the link times this vehicle takes: its driver's speed factor f
     # makes free-flow links take 1/f as long. Queues do not care, so only f < 1 counts
-    # (1/f on every leg: on the safe side in a queue).
+    # (1/f on every leg: on the safe side in a queue). At least 1: the onboard searches'
+    # cut (`shareability.require_onboard_legs`) bounds the scaled legs by the unscaled.
     slowness: float = 1.0
 
     @property
