@@ -438,17 +438,27 @@ def binned_time_s(times: FloatArray, t0: float, bin_s: float, link: int, t: floa
     return times[link, k]
 
 
+# How far before a bin's end a capped entry falls (`_latest_entry_s`): far below what
+# any time is reported to, far above the rounding of times of day.
+_BIN_EDGE_S = 1e-6
+
+
 @njit(cache=True)
 def _latest_entry_s(times: FloatArray, t0: float, bin_s: float, link: int,
                     leave_by: float) -> float:  # fmt: skip
     """The latest time one may enter `link` and leave it by `leave_by` (binned times:
-    the latest bin whose time still fits, capped at that bin's end)."""
+    the latest bin whose time still fits, capped just before that bin's end)."""
     last = times.shape[1] - 1
     k = min(max(int((leave_by - t0) // bin_s), 0), last)
     while True:
         enter = leave_by - times[link, k]
         if k == 0 or enter >= t0 + k * bin_s:
-            return enter if k == last else min(enter, t0 + (k + 1) * bin_s)
+            if k == last or enter < t0 + (k + 1) * bin_s:
+                return enter
+            # Entering at the bin's end itself takes the next bin's time, so the link
+            # before must be left before it, not at it: with the end itself, a link
+            # before that is slower in the bin before would be timed as in this one.
+            return t0 + (k + 1) * bin_s - _BIN_EDGE_S
         k -= 1
 
 

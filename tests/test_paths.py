@@ -354,6 +354,24 @@ def test_deadline_search_matches_the_latest_departure_over_all_paths(
     _check_deadline_search(case, deadline_s, _latest_leave_by_scan)
 
 
+def test_an_entry_capped_at_a_bins_end_leaves_the_link_before_it_before_that_end() -> None:
+    """Links 3 -> 4 -> 0 into target 0 by t = 49, 12 s bins: link 0 takes 1 s when
+    entered before 48 and 2 s from 48, so it must be entered before 48. Link 4 takes
+    13 s when entered in [24, 36) and 12 s in [36, 48): left before 48, it is entered
+    before 35 (entered at 36 it is left at 48, too late). So leaving link 3 takes 14 s
+    before the deadline, not the 13 s that entering link 0 at 48 itself would give
+    (a case hypothesis found)."""
+    times = np.ones((6, 6))
+    times[0, 4] = 2.0
+    times[4, 2:4] = (13.0, 12.0)
+    graph = LinkGraph.from_arcs(np.array([(0, 1), (0, 2), (0, 3), (3, 4), (4, 0)]),
+                                length_m=np.ones(6), speed_limit_mps=np.ones(6))  # fmt: skip
+    oracle = TravelTimeOracle(graph)
+    oracle.set_time_dependent(times, t0_s=0.0, bin_s=12.0)
+    got = oracle.to_links_within([0], [69.0], t_now_s=-20.0)[0]
+    assert got[4] == pytest.approx(1.0, abs=1e-3) and got[3] == pytest.approx(14.0, abs=1e-3)
+
+
 @settings(max_examples=40, deadline=None)
 @given(timed_graphs(growing=False), st.integers(0, 80))
 def test_deadline_search_on_any_binned_times_allows_waits_and_never_overstates(
