@@ -228,7 +228,7 @@ class EpochLoop:
             extra_options=options,
         )  # fmt: skip
         sampler = SpeedSampler(graph.speed_limit_mps, smoothing=cfg.traffic.speed_smoothing)
-        taxi_ids = [f"taxi{i}" for i in range(cfg.fleet.size)]
+        taxi_ids = fleet_ids(cfg.fleet.size)
         self.taxi_ids = taxi_ids
         # SUMO's own dispatchers route the taxis without telling us: none of their
         # traversals is known to be free of stops.
@@ -763,6 +763,11 @@ def _set_up_frozen() -> Iterator[None]:
         yield
     finally:
         gc.unfreeze()
+
+
+def fleet_ids(size: int) -> list[str]:
+    """The fleet's SUMO vehicle ids, by taxi number."""
+    return [f"taxi{i}" for i in range(size)]
 
 
 def kernel_time(kernel: SumoKernel, default_s: float) -> float:

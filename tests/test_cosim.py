@@ -420,6 +420,46 @@ def test_the_floor_drives_the_runs_taxi_routes_without_dispatching(reactive_run:
     assert line["vehicles_inserted"] > len(moved) and line["wall_time_s"] > 0
 
 
+def test_the_floors_taxis_keep_their_run_names_whatever_the_files_row_order(
+    reactive_run: Path, tmp_path: Path
+) -> None:
+    """The floor adds each taxi under its name in the run, on the links it drove in the
+    order it entered them, from the time it left its first: the same vehicles from a
+    file with the same rows in another order (which differs between identical runs)."""
+    import random
+    import shutil
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from bench_cosim import fleet_routes
+
+    from cosim.demand.build import build_demand
+    from cosim.simulation import fleet_ids
+
+    config = load_config(reactive_run / "config.toml")
+    ids = build_demand(config).graph.link_ids
+    with gzip.open(reactive_run / "traversals.csv.gz", "rt", newline="") as stream:
+        header, *rows = list(csv.reader(stream))
+    random.Random(7).shuffle(rows)
+    with gzip.open(tmp_path / "traversals.csv.gz", "wt", newline="") as stream:
+        csv.writer(stream).writerows([header, *rows])
+    shutil.copy(reactive_run / "config.toml", tmp_path / "config.toml")
+    taxis = fleet_routes(reactive_run, config, ids)
+    assert fleet_routes(tmp_path, config, ids) == taxis
+    # Against the file read directly: each taxi's links in the order it entered them.
+    driven: dict[str, list[tuple[float, str, str]]] = {}
+    for row in rows:
+        if row[3]:
+            driven.setdefault(row[3], []).append((float(row[1]), row[0], row[4]))
+    assert len(taxis) == len(driven) > 1
+    assert {name for name, _, _ in taxis} <= set(fleet_ids(config.fleet.size))
+    for name, edges, depart_s in taxis:
+        own = sorted(driven[name])
+        assert edges[: len(own)] == [link for _, link, _ in own]
+        assert edges[len(own):] == ([own[-1][2]] if own[-1][2] else [])
+        assert depart_s == max(own[0][0], config.sim.begin_s)
+
+
 def test_parked_taxis_left_unread_until_rerouted_miss_no_traversal(
     small_town: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

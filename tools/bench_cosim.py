@@ -12,8 +12,9 @@ ours over the same horizon.
 After the default run, its floor (issue 14): SUMO meso on the same traffic
 with no dispatching, in a fresh process. The same background routes, scale
 and seed from the same start (the warm-up included) to the run's end, and each
-taxi as a plain car on a fixed route, the links the run's taxi drove
-(traversals.csv.gz), from the moment it left its first link. The link states
+taxi as a plain car under its name in the run, on a fixed route, the links the
+run's taxi drove (traversals.csv.gz), from the moment it left its first link
+(`fleet_routes`): identical runs have identical floors. The link states
 are read every epoch, as the co-simulation reads them. Its line carries the
 default run's wall time over the floor's. With `--repeat N` the default run and
 its floor run N times, each pair one after the other, and a last line carries
@@ -55,13 +56,41 @@ def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
     return line
 
 
+def fleet_routes(out: Path, config: Any, link_ids: list[str]) -> list[tuple[str, list[str], float]]:
+    """Each taxi of the run in `out` as the floor adds it: its name in the run, the links
+    it drove (traversals.csv.gz) and the time it left its first link, by taxi number.
+
+    Each taxi keeps its name and number in the run (`fleet_ids`). Numbered as first met
+    in the file, whose row order varies between runs with the same rows, the taxis were
+    named anew each time, and SUMO then inserted the vehicles that depart in one step
+    in another order: floors of identical runs inserted 17,535 to 17,600 vehicles."""
+    from cosim.simulation import fleet_ids
+    from cosim.traffic.traversals import BACKGROUND, read_traversals
+
+    taxi_ids = fleet_ids(config.fleet.size)
+    trav = read_traversals(out / "traversals.csv.gz", {lid: i for i, lid in enumerate(link_ids)},
+                           {name: i for i, name in enumerate(taxi_ids)})  # fmt: skip
+    fleet = trav.vehicle != BACKGROUND
+    by_taxi: dict[int, list[tuple[float, int, int]]] = {}
+    for link, t_in, vehicle, nxt in zip(trav.link[fleet], trav.t_in_s[fleet], trav.vehicle[fleet],
+                                        trav.next_link[fleet], strict=True):  # fmt: skip
+        by_taxi.setdefault(int(vehicle), []).append((float(t_in), int(link), int(nxt)))
+    out_routes = []
+    for taxi, rows in sorted(by_taxi.items()):
+        rows.sort()
+        edges = [link_ids[link] for _, link, _ in rows]
+        if rows[-1][2] >= 0:
+            edges.append(link_ids[rows[-1][2]])
+        out_routes.append((taxi_ids[taxi], edges, max(rows[0][0], config.sim.begin_s)))
+    return out_routes
+
+
 def floor(run_dir: str, queue: Any) -> None:
     """The default run's traffic in SUMO alone (see the module docstring), timed."""
     from cosim.config import load_config
     from cosim.demand.build import build_demand
     from cosim.traffic.background import routed_background
     from cosim.traffic.sumo import SumoKernel
-    from cosim.traffic.traversals import BACKGROUND, read_traversals
 
     out = Path(run_dir)
     config = load_config(out / "config.toml")
@@ -73,12 +102,7 @@ def floor(run_dir: str, queue: Any) -> None:
     sim, traffic = config.sim, config.traffic
     begin = sim.begin_s - traffic.warmup_s
     end = sim.begin_s + summary["sim_time_s"]
-    trav = read_traversals(out / "traversals.csv.gz", {lid: i for i, lid in enumerate(ids)})
-    fleet = trav.vehicle != BACKGROUND
-    by_taxi: dict[int, list[tuple[float, int, int]]] = {}
-    for link, t_in, vehicle, nxt in zip(trav.link[fleet], trav.t_in_s[fleet], trav.vehicle[fleet],
-                                        trav.next_link[fleet], strict=True):  # fmt: skip
-        by_taxi.setdefault(int(vehicle), []).append((float(t_in), int(link), int(nxt)))
+    taxis = fleet_routes(out, config, ids)
     kernel = SumoKernel(
         demand.net_path, ids, route_files=[routes], begin_s=begin, end_s=end + 1,
         scale=traffic.background_scale, seed=sim.seed,
@@ -86,19 +110,15 @@ def floor(run_dir: str, queue: Any) -> None:
     )  # fmt: skip
     started = time.perf_counter()
     with kernel:
-        for taxi, rows in sorted(by_taxi.items()):
-            rows.sort()
-            edges = [ids[link] for _, link, _ in rows]
-            if rows[-1][2] >= 0:
-                edges.append(ids[rows[-1][2]])
-            kernel.add_vehicle(f"floor_taxi{taxi}", edges, max(rows[0][0], sim.begin_s))
+        for name, edges, depart_s in taxis:
+            kernel.add_vehicle(name, edges, depart_s)
         t = begin
         while t < end:
             t = min(t + config.dispatch.epoch_s, end)
             kernel.step_to(t)
             kernel.link_states()
     queue.put({"run": "floor", "wall_time_s": round(time.perf_counter() - started, 2),
-               "sim_time_s": end - begin, "taxis_on_fixed_routes": len(by_taxi),
+               "sim_time_s": end - begin, "taxis_on_fixed_routes": len(taxis),
                "vehicles_inserted": kernel.stats.inserted, "teleports": kernel.stats.teleports})
 
 
