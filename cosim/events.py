@@ -200,6 +200,9 @@ class Ended(Event):
     status: str
     wall_s: float
     teleports: int = 0
+    # Of the loop's wall time, that inside SUMO's own start, steps and link-state
+    # readings (`KernelStats.sumo_wall_s`); nan in logs written before it was kept.
+    sumo_wall_s: float = math.nan
 
 
 KINDS: dict[str, type[Event]] = {

@@ -343,7 +343,7 @@ class EpochLoop:
             self.emit(Odometers(t_now, odometers))
             # Said before SUMO closes: what the run simulated is all in the events by now.
             self.emit(Ended(t_now, status, time.perf_counter() - started,
-                            kernel.stats.teleports))  # fmt: skip
+                            kernel.stats.teleports, kernel.stats.sumo_wall_s))  # fmt: skip
             self._phase(t_now, k, "close")
             # Customers still waiting leave SUMO before it closes: its clean-up crashed on
             # some of them otherwise (docs/sumo-notes.md). Their fate is already written.

@@ -418,6 +418,21 @@ def test_the_floor_drives_the_runs_taxi_routes_without_dispatching(reactive_run:
         moved = {row["vehicle"] for row in csv.DictReader(stream) if row["vehicle"]}
     assert line["taxis_on_fixed_routes"] == len(moved) > 0
     assert line["vehicles_inserted"] > len(moved) and line["wall_time_s"] > 0
+    # Its SUMO calls are most of what it does, and never more than all of it.
+    assert 0.5 * line["wall_time_s"] < line["sumo_wall_s"] <= line["wall_time_s"]
+
+
+def test_the_ended_event_tells_the_loops_time_inside_sumo(reactive_run: Path) -> None:
+    """The `ended` event carries the wall time the loop spent inside SUMO's start, steps
+    and link-state readings: some of the loop's time, not all of it (the dispatcher,
+    the recording and the rest are ours)."""
+    from cosim.events import Ended, EpochDone, read_events
+
+    events = list(read_events(reactive_run / "events.jsonl"))
+    ended = [e for e in events if isinstance(e, Ended)]
+    assert len(ended) == 1
+    dispatch_s = sum(e.total_s or 0.0 for e in events if isinstance(e, EpochDone))
+    assert 0 < ended[0].sumo_wall_s < ended[0].wall_s - dispatch_s
 
 
 def test_the_floors_taxis_keep_their_run_names_whatever_the_files_row_order(

@@ -19,7 +19,15 @@ are read every epoch, as the co-simulation reads them. Its line carries the
 default run's wall time over the floor's. With `--repeat N` the default run and
 its floor run N times, each pair one after the other, and a last line carries
 the N ratios and their median: this machine's speed drifts (the floor alone has
-taken 10.7 to 23.0 s), and a pair run close together shares most of a drift.
+taken 8.7 to 23.4 s), and a pair run close together shares most of a drift.
+
+Each default line also carries the run's time inside SUMO's own calls (start,
+steps, link-state readings: `sumo_wall_s`, from its `ended` event) and its wall
+time over that (`wall_over_own_sumo`). Both are timed in the same moments, so
+the machine's drift leaves that share alone; it is not the ratio to the floor,
+since SUMO's steps in the run carry the fleet as well. Each floor line carries
+the floor over the run's SUMO time (`floor_over_run_sumo`): where it moves from
+pair to pair, the two runs met the machine at different speeds.
 """
 
 from __future__ import annotations
@@ -37,6 +45,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import cosim_cli_run, run_fresh
 
+from cosim.events import Ended, read_events
+
 KEYS = ["wall_time_s", "sim_time_s", "dispatch_time_p50_s", "dispatch_time_p95_s",
         "service_rate", "ontime_rate", "wait_mean_s", "distance_per_served_km",
         "requests_total", "requests_served", "requests_unfinished"]  # fmt: skip
@@ -53,6 +63,12 @@ def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
     # The whole command, interpreter start-up and the supervised child included.
     line["process_wall_s"] = round(process_s, 2)
     line["process_real_time_factor"] = round(summary["sim_time_s"] / process_s, 2)
+    ended = next((e for e in read_events(out / "events.jsonl") if isinstance(e, Ended)), None)
+    sumo_s = ended.sumo_wall_s if ended is not None else float("nan")
+    # Timed in the same moments as the rest of the run, so a drift of the machine's speed
+    # leaves the share alone (it does not the ratio to the floor, a run of its own).
+    line["sumo_wall_s"] = round(sumo_s, 2)
+    line["wall_over_own_sumo"] = round(summary["wall_time_s"] / sumo_s, 2)
     return line
 
 
@@ -119,7 +135,8 @@ def floor(run_dir: str, queue: Any) -> None:
             kernel.link_states()
     queue.put({"run": "floor", "wall_time_s": round(time.perf_counter() - started, 2),
                "sim_time_s": end - begin, "taxis_on_fixed_routes": len(taxis),
-               "vehicles_inserted": kernel.stats.inserted, "teleports": kernel.stats.teleports})
+               "vehicles_inserted": kernel.stats.inserted, "teleports": kernel.stats.teleports,
+               "sumo_wall_s": round(kernel.stats.sumo_wall_s, 2)})
 
 
 def main() -> None:
@@ -136,18 +153,24 @@ def main() -> None:
         parser.error("--repeat must be at least 1")
     with tempfile.TemporaryDirectory(prefix="bench-cosim-") as tmp:
         base = Path(tmp)
-        ratios = []
+        ratios, shares = [], []
         for k in range(0 if args.skip_default else args.repeat):
             line = run("default", base / f"default{k}", []) | {"target_wall_s": 300}
             print(json.dumps(line), flush=True)
+            shares.append(line["wall_over_own_sumo"])
             bottom = run_fresh(floor, str(base / f"default{k}"))
             ratios.append(round(line["wall_time_s"] / bottom["wall_time_s"], 2))
             bottom["default_over_floor"] = ratios[-1]
             bottom["target_ratio"] = 3.0
+            # Steady if the two runs met the machine at one speed: SUMO in the run also
+            # carries the fleet (taxi devices, parked taxis, persons), which the floor lacks.
+            bottom["floor_over_run_sumo"] = round(bottom["wall_time_s"] / line["sumo_wall_s"], 2)
             print(json.dumps(bottom), flush=True)
         if len(ratios) > 1:  # this machine's speed drifts: the pairs' median, each pair's own
             print(json.dumps({"run": "floor_pairs", "default_over_floor": ratios,
-                              "median": float(np.median(ratios)), "target_ratio": 3.0}),
+                              "median": float(np.median(ratios)), "target_ratio": 3.0,
+                              "wall_over_own_sumo": shares,
+                              "wall_over_own_sumo_median": float(np.median(shares))}),
                   flush=True)  # fmt: skip
         if args.skip_peer:
             return

@@ -23,6 +23,7 @@ import contextlib
 import functools
 import math
 import re
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,6 +207,9 @@ class KernelStats:
     inserted: int = 0
     arrived: int = 0
     teleports: int = 0
+    # Wall time spent inside SUMO's own start, steps and link-state readings (s): the
+    # work a run of SUMO alone on the same traffic does too, timed in the same moments.
+    sumo_wall_s: float = 0.0
 
 
 class SumoKernel:
@@ -300,10 +304,13 @@ class SumoKernel:
     def start(self) -> SumoKernel:
         if SumoKernel._active is not None:
             raise RuntimeError("a SUMO kernel is already running in this process")
+        started = time.perf_counter()
         try:
             libsumo.start(self._cmd)
         except libsumo.TraCIException as exc:
             raise CosimError(f"SUMO refused to start: {exc}") from exc
+        finally:
+            self.stats.sumo_wall_s += time.perf_counter() - started
         SumoKernel._active = self
         self._started = True
         # The meso segment length SUMO was given (the caller may set it).
@@ -342,9 +349,11 @@ class SumoKernel:
 
     def step_to(self, t_s: float) -> None:
         """Advance one second at a time up to `t_s`, counting insertions and teleports."""
-        sim = libsumo.simulation
+        sim, clock, stats = libsumo.simulation, time.perf_counter, self.stats
         while sim.getTime() < t_s - 1e-9:
+            started = clock()
             libsumo.simulationStep()
+            stats.sumo_wall_s += clock() - started
             self._count()
             self._record(sim.getTime(), sim.getArrivedIDList())
 
@@ -945,10 +954,12 @@ class SumoKernel:
         crashed SUMO 1.28 under its greedyShared dispatcher.) A taxi that leaves
         takes its passengers with it: they leave `riding` with its event.
         """
-        sim = libsumo.simulation
+        sim, clock, stats = libsumo.simulation, time.perf_counter, self.stats
         events: list[StepEvent] = []
         while sim.getTime() < t_s - 1e-9 and not stop():
+            started = clock()
             libsumo.simulationStep()
+            stats.sumo_wall_s += clock() - started
             now = sim.getTime()
             self._count()
             # A customer picked up and set down within this one step has left SUMO before
@@ -1025,6 +1036,14 @@ class SumoKernel:
         the first time, and a link never yet read empty is read). Where variable
         speed signs or calibrators may change a speed limit, every link is read.
         """
+        started = time.perf_counter()
+        try:
+            return self._link_states()
+        finally:
+            self.stats.sumo_wall_s += time.perf_counter() - started
+
+    def _link_states(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """`link_states`, untimed."""
         edge = libsumo.edge
         recorder = self.recorder
         index = np.arange(len(self.link_ids))
