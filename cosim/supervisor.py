@@ -111,6 +111,12 @@ def _child(config: Config, out: str, progress: bool, sumo_options: list[str], co
         crash_log.write_text(traceback.format_exc(), encoding="utf-8")
         conn.send(("crash", f"{type(exc).__name__}: {' '.join(str(exc).split())}", 0))
         sys.exit(1)
+    # Everything is written and closed by now (the events, SUMO's outputs, the
+    # traversals): the interpreter's own clean-up of the run's objects would only add
+    # 0.47 s to the default run's wall time, for nothing anyone reads.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def run_supervised(
