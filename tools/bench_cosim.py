@@ -19,7 +19,10 @@ are read every epoch, as the co-simulation reads them. Its line carries the
 default run's wall time over the floor's. With `--repeat N` the default run and
 its floor run N times, each pair one after the other, and a last line carries
 the N ratios and their median: this machine's speed drifts (the floor alone has
-taken 8.7 to 23.4 s), and a pair run close together shares most of a drift.
+taken 8.7 to 23.4 s), and a pair run close together shares most of a drift. It
+also carries the fastest default run over the fastest floor (`min_over_min`):
+a slow spell only adds time, so each minimum is the run least slowed, and slow
+spells have slowed the floor, SUMO alone, more than the default run.
 
 Each default line also carries the run's time inside SUMO's own calls (start,
 steps, link-state readings: `sumo_wall_s`, from its `ended` event) and its wall
@@ -153,12 +156,14 @@ def main() -> None:
         parser.error("--repeat must be at least 1")
     with tempfile.TemporaryDirectory(prefix="bench-cosim-") as tmp:
         base = Path(tmp)
-        ratios, shares = [], []
+        ratios, shares, walls, floors = [], [], [], []
         for k in range(0 if args.skip_default else args.repeat):
             line = run("default", base / f"default{k}", []) | {"target_wall_s": 300}
             print(json.dumps(line), flush=True)
             shares.append(line["wall_over_own_sumo"])
             bottom = run_fresh(floor, str(base / f"default{k}"))
+            walls.append(line["wall_time_s"])
+            floors.append(bottom["wall_time_s"])
             ratios.append(round(line["wall_time_s"] / bottom["wall_time_s"], 2))
             bottom["default_over_floor"] = ratios[-1]
             bottom["target_ratio"] = 3.0
@@ -169,6 +174,7 @@ def main() -> None:
         if len(ratios) > 1:  # this machine's speed drifts: the pairs' median, each pair's own
             print(json.dumps({"run": "floor_pairs", "default_over_floor": ratios,
                               "median": float(np.median(ratios)), "target_ratio": 3.0,
+                              "min_over_min": round(min(walls) / min(floors), 2),
                               "wall_over_own_sumo": shares,
                               "wall_over_own_sumo_median": float(np.median(shares))}),
                   flush=True)  # fmt: skip
