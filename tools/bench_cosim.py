@@ -27,8 +27,9 @@ spells have slowed the floor, SUMO alone, more than the default run.
 Each default line also carries the run's time inside SUMO's own calls (start,
 steps, link-state readings: `sumo_wall_s`, from its `ended` event) and its wall
 time over that (`wall_over_own_sumo`). Both are timed in the same moments, so
-the machine's drift leaves that share alone; it is not the ratio to the floor,
-since SUMO's steps in the run carry the fleet as well. Each floor line carries
+the machine's drift moves that share little (within 7% in each batch of five,
+where the ratio to the floor spanned a factor of 1.6 or more). It is not the
+ratio to the floor: SUMO's steps in the run carry the fleet as well. Each floor line carries
 the floor over the run's SUMO time (`floor_over_run_sumo`): where it moves from
 pair to pair, the two runs met the machine at different speeds.
 """
@@ -69,7 +70,7 @@ def run(label: str, out: Path, sets: list[str]) -> dict[str, Any]:
     ended = next((e for e in read_events(out / "events.jsonl") if isinstance(e, Ended)), None)
     sumo_s = ended.sumo_wall_s if ended is not None else float("nan")
     # Timed in the same moments as the rest of the run, so a drift of the machine's speed
-    # leaves the share alone (it does not the ratio to the floor, a run of its own).
+    # moves the share little (it moves the ratio to the floor, a run of its own, more).
     line["sumo_wall_s"] = round(sumo_s, 2)
     line["wall_over_own_sumo"] = round(summary["wall_time_s"] / sumo_s, 2)
     return line
