@@ -349,13 +349,17 @@ class SumoKernel:
 
     def step_to(self, t_s: float) -> None:
         """Advance one second at a time up to `t_s`, counting insertions and teleports."""
-        sim, clock, stats = libsumo.simulation, time.perf_counter, self.stats
+        sim = libsumo.simulation
         while sim.getTime() < t_s - 1e-9:
-            started = clock()
-            libsumo.simulationStep()
-            stats.sumo_wall_s += clock() - started
+            self._step()
             self._count()
             self._record(sim.getTime(), sim.getArrivedIDList())
+
+    def _step(self) -> None:
+        """One simulation step, its wall time counted in `stats.sumo_wall_s`."""
+        started = time.perf_counter()
+        libsumo.simulationStep()
+        self.stats.sumo_wall_s += time.perf_counter() - started
 
     def _record(self, now: float, arrived: Sequence[str]) -> None:
         """Give the recorder the roads of the vehicles that may have changed link."""
@@ -954,12 +958,10 @@ class SumoKernel:
         crashed SUMO 1.28 under its greedyShared dispatcher.) A taxi that leaves
         takes its passengers with it: they leave `riding` with its event.
         """
-        sim, clock, stats = libsumo.simulation, time.perf_counter, self.stats
+        sim = libsumo.simulation
         events: list[StepEvent] = []
         while sim.getTime() < t_s - 1e-9 and not stop():
-            started = clock()
-            libsumo.simulationStep()
-            stats.sumo_wall_s += clock() - started
+            self._step()
             now = sim.getTime()
             self._count()
             # A customer picked up and set down within this one step has left SUMO before
