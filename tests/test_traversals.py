@@ -3,9 +3,13 @@ whose light holds a long red, so a queue stands on the link before it."""
 
 from __future__ import annotations
 
+import csv
 import gzip
+import io
 import itertools
+import math
 import xml.etree.ElementTree as ET
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +22,7 @@ from cosim.traffic.traversals import (
     BACKGROUND,
     TraversalRecorder,
     Traversals,
+    TraversalTable,
     append_traversals,
     movement_delays_s,
     queue_aware_link_times,
@@ -104,6 +109,79 @@ def test_traversal_file_round_trips_and_survives_a_cut(tmp_path: Path) -> None:
     whole = path.read_bytes()
     path.write_bytes(whole + gzip.compress(b"z,7,8,\n")[:10])  # a member cut short
     assert len(read_traversals(path, {"x": 0, "y": 1, "z": 2}, {"taxi0": 0})) == 4
+
+
+def _rows_by_csv(members: list[bytes]) -> list[list[str]]:
+    """The reference reading: each whole member through gzip and csv, header dropped."""
+    rows = []
+    for member in members:
+        rows += list(csv.reader(io.StringIO(gzip.decompress(member).decode())))
+    return [r for r in rows if r[:3] != ["link", "t_in", "t_out"]]
+
+
+def test_the_table_reads_what_csv_reads_member_by_member(tmp_path: Path) -> None:
+    """Random chunks over several members, a crash's cut member last: the table's
+    traversals and taxi rows are those of the whole members as csv reads them."""
+    rng = np.random.default_rng(5)
+    links, fleet = ["a", "b", "c:1", "-d_0"], ["taxi0", "taxi1", "taxi2"]
+    path = tmp_path / "t.csv.gz"
+    for _ in range(4):
+        n = int(rng.integers(1, 300))
+        t_in = np.round(rng.uniform(60_000, 65_000, n))
+        t_out = t_in + np.round(rng.uniform(0, 300, n))
+        t_out[rng.random(n) < 0.1] = np.nan
+        append_traversals(path, Traversals(rng.integers(0, 4, n), t_in, t_out,
+                                           rng.integers(-1, 3, n), rng.integers(-1, 4, n),
+                                           rng.random(n) < 0.5), links, fleet)  # fmt: skip
+    whole = path.read_bytes()
+    members, rest = [], whole
+    while rest:  # split the file at each member's end, by decompressing it
+        d = zlib.decompressobj(wbits=31)
+        d.decompress(rest)
+        members.append(rest[: len(rest) - len(d.unused_data)])
+        rest = d.unused_data
+    assert len(members) == 4
+    path.write_bytes(whole + gzip.compress(b"a,1,2,,b,\n" * 50)[:-9])  # cut mid-member
+    rows = _rows_by_csv(members)
+    index = {"a": 0, "c:1": 2, "-d_0": 3}  # "b" is off the graph: its rows are left out
+    table = TraversalTable.read(path)
+    assert len(table) == len(rows)
+    got = table.traversals(index, {"taxi1": 0})
+    kept = [r for r in rows if r[0] in index]
+    numbers = {"taxi1": 0}
+    for r in kept:
+        if r[3]:
+            numbers.setdefault(r[3], len(numbers))
+    assert got.link.tolist() == [index[r[0]] for r in kept]
+    assert np.array_equal(got.t_in_s, [float(r[1]) for r in kept])
+    assert np.array_equal(got.t_out_s, [float(r[2]) for r in kept], equal_nan=True)
+    assert got.vehicle.tolist() == [numbers[r[3]] if r[3] else BACKGROUND for r in kept]
+    assert got.next_link.tolist() == [index.get(r[4], -1) for r in kept]
+    assert got.stopped.tolist() == [r[5] == "1" for r in kept]
+    by_taxi: dict[str, list[tuple[str, float, float]]] = {}
+    for r in rows:
+        if r[3]:
+            by_taxi.setdefault(r[3], []).append((r[0], float(r[1]), float(r[2])))
+    for v in by_taxi.values():
+        v.sort(key=lambda x: x[1])
+
+    def same(a: dict[str, list[tuple[str, float, float]]]) -> dict[str, list[object]]:
+        return {k: [(x, y, "nan" if math.isnan(z) else z) for x, y, z in v]
+                for k, v in a.items()}  # fmt: skip
+
+    assert same(table.fleet()) == same(by_taxi)
+
+
+def test_the_table_reads_rows_it_did_not_write_as_csv_does(tmp_path: Path) -> None:
+    """A quoted link id holding a comma, a short row and CRLF line ends: read as csv
+    reads them, the rows of another width left out."""
+    text = ('link,t_in,t_out,vehicle,next,stopped\r\n"x,1",1,5,,y,\r\ny,2\r\n'
+            'y,2,9,taxi0,"x,1",1\r\n')
+    path = tmp_path / "t.csv.gz"
+    path.write_bytes(gzip.compress(text.encode()))
+    got = read_traversals(path, {"x,1": 0, "y": 1})
+    assert got.link.tolist() == [0, 1] and got.next_link.tolist() == [1, 0]
+    assert got.t_out_s.tolist() == [5.0, 9.0] and got.stopped.tolist() == [False, True]
 
 
 def test_traversal_rows_are_written_as_each_field_formats_alone(tmp_path: Path) -> None:

@@ -21,8 +21,11 @@ from __future__ import annotations
 
 import csv
 import gzip
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
+from itertools import compress, repeat
 from pathlib import Path
 
 import numpy as np
@@ -314,54 +317,123 @@ def _whole_s(times_s: NDArray[np.float64]) -> list[str]:
     return [f"{t:.0f}" for t in times_s.tolist()]
 
 
+class TraversalTable:
+    """The rows of a traversal file (as `append_traversals` writes it), as columns of
+    strings: parsed once for every reading of them.
+
+    A last member cut short by a crash is dropped with whatever it held.
+    """
+
+    def __init__(self, columns: Sequence[list[str]]) -> None:
+        self.columns = list(columns)  # link, t_in, t_out, vehicle, next[, stopped]
+
+    @classmethod
+    def read(cls, path: Path) -> TraversalTable:
+        """The table of the file at `path` (empty if it holds no rows it can read)."""
+        text = _complete_members(path).decode("utf-8")
+        if "\r" in text:
+            text = text.replace("\r\n", "\n")
+        lines = text.split("\n")
+        if lines and not lines[-1]:
+            lines.pop()
+        if lines and tuple(lines[0].split(",")) in (TRAVERSAL_COLUMNS,
+                                                    TRAVERSAL_COLUMNS[:_FORMER_COLUMNS]):
+            lines = lines[1:]  # fmt: skip
+        if not lines:
+            return cls([])
+        widths = (len(TRAVERSAL_COLUMNS), _FORMER_COLUMNS)
+        width = lines[0].count(",") + 1  # one file has one width
+        if (width in widths and '"' not in text
+                and set(map(str.count, lines, repeat(","))) == {width - 1}):  # fmt: skip
+            # Every row plain and whole, as our writer leaves them: one split for the
+            # lot. Row by row (csv.reader, a list per row) took 1.0-1.4 s of the default
+            # run's 578,700 rows, against 0.2 s.
+            flat = ",".join(lines).split(",")
+            return cls([flat[k::width] for k in range(width)])
+        rows = list(csv.reader(lines))
+        width = len(rows[0])
+        if width not in widths:
+            return cls([])
+        rows = [r for r in rows if len(r) == width]
+        return cls([list(c) for c in zip(*rows, strict=True)] if rows else [])
+
+    def __len__(self) -> int:
+        return len(self.columns[0]) if self.columns else 0
+
+    def traversals(self, link_index: Mapping[str, int],
+                   fleet_index: Mapping[str, int] | None = None) -> Traversals:  # fmt: skip
+        """The rows on links of `link_index`. A taxi's row is the fleet's whether or
+        not `fleet_index` names it (those it does not name are numbered after the ones
+        it does, in the file's order)."""
+        if not len(self):
+            return Traversals.empty()
+        links = np.array([link_index.get(x, -1) for x in self.columns[0]], np.int64)
+        keep = links >= 0
+        if not keep.any():
+            return Traversals.empty()
+        kept = np.flatnonzero(keep).tolist()
+        vehicles = [self.columns[3][k] for k in kept]
+        fleet = dict(fleet_index or {})
+        taxi = np.array([fleet.setdefault(v, len(fleet)) if v else BACKGROUND
+                         for v in vehicles], np.int64)  # fmt: skip
+        if len(self.columns) == _FORMER_COLUMNS:  # every taxi row counts as stopped
+            stopped = taxi != BACKGROUND
+        else:
+            flags = self.columns[5]
+            stopped = np.array([flags[k] == "1" for k in kept], bool) & (taxi != BACKGROUND)
+        return Traversals(
+            links[keep], self.t_in_s[keep], self.t_out_s[keep], taxi,
+            np.array([link_index.get(self.columns[4][k], -1) for k in kept], np.int64),
+            stopped,
+        )  # fmt: skip
+
+    def fleet(self) -> dict[str, list[tuple[str, float, float]]]:
+        """Each taxi's rows as (link, entered, left), in the order it entered them; left
+        is nan for the link it was on when the run ended."""
+        out: dict[str, list[tuple[str, float, float]]] = {}
+        if not len(self):
+            return out
+        link, vehicle = self.columns[0], self.columns[3]
+        taxi = list(compress(range(len(vehicle)), vehicle))  # the rows naming a vehicle
+        t_in, t_out = self.t_in_s[taxi].tolist(), self.t_out_s[taxi].tolist()
+        for k, a, b in zip(taxi, t_in, t_out, strict=True):
+            out.setdefault(vehicle[k], []).append((link[k], a, b))
+        for rows in out.values():
+            rows.sort(key=lambda r: r[1])
+        return out
+
+    @cached_property
+    def t_in_s(self) -> NDArray[np.float64]:
+        return np.array(self.columns[1], np.float64)
+
+    @cached_property
+    def t_out_s(self) -> NDArray[np.float64]:
+        return np.array(self.columns[2], np.float64)
+
+
+def _complete_members(path: Path) -> bytes:
+    """The contents of the gzip members of `path` that are whole."""
+    data, parts = path.read_bytes(), []
+    while data:
+        member = zlib.decompressobj(wbits=31)  # 31: a gzip header and trailer
+        try:
+            part = member.decompress(data)
+        except zlib.error:
+            break  # not gzip from here on
+        if not member.eof:
+            break  # the crash's unfinished member
+        parts.append(part)
+        data = member.unused_data
+    return b"".join(parts)
+
+
 def read_traversals(path: Path, link_index: Mapping[str, int],
                     fleet_index: Mapping[str, int] | None = None) -> Traversals:  # fmt: skip
-    """The traversals of `path` (as `append_traversals` writes it); a last member cut
-    short by a crash is dropped with whatever it held. A taxi's row is the fleet's
-    whether or not `fleet_index` names it (those it does not name are numbered after
-    the ones it does)."""
-    fleet = dict(fleet_index or {})
-    rows: list[list[str]] = []
-    try:
-        with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
-            for row in csv.reader(stream):
-                rows.append(row)
-    except (EOFError, gzip.BadGzipFile):
-        pass  # the crash's unfinished member
-    if rows and tuple(rows[0]) in (TRAVERSAL_COLUMNS, TRAVERSAL_COLUMNS[:_FORMER_COLUMNS]):
-        rows = rows[1:]
-    width = len(rows[0]) if rows else 0  # one file has one width
-    if width not in (len(TRAVERSAL_COLUMNS), _FORMER_COLUMNS):
-        return Traversals.empty()
-    rows = [r for r in rows if len(r) == width and r[0] in link_index]
-    if not rows:
-        return Traversals.empty()
-    return Traversals(
-        np.fromiter((link_index[r[0]] for r in rows), np.int64, len(rows)),
-        np.fromiter((float(r[1]) for r in rows), np.float64, len(rows)),
-        np.fromiter((float(r[2]) for r in rows), np.float64, len(rows)),
-        np.fromiter((BACKGROUND if not r[3] else fleet.setdefault(r[3], len(fleet))
-                     for r in rows), np.int64, len(rows)),
-        np.fromiter((link_index.get(r[4], -1) for r in rows), np.int64, len(rows)),
-        np.fromiter((bool(r[3]) and (width == _FORMER_COLUMNS or r[5] == "1")
-                     for r in rows), bool, len(rows)),
-    )
+    """The traversals of `path` on links of `link_index` (`TraversalTable.traversals`)."""
+    return TraversalTable.read(path).traversals(link_index, fleet_index)
 
 
 def fleet_traversals(path: Path) -> dict[str, list[tuple[str, float, float]]] | None:
-    """Each taxi's traversals in `path` as (link, entered, left), in order; left is nan
-    for the link it was on when the run ended. None if the run wrote no such file."""
-    if not path.exists():
-        return None
-    out: dict[str, list[tuple[str, float, float]]] = {}
-    try:
-        with gzip.open(path, "rt", encoding="utf-8", newline="") as stream:
-            for row in csv.reader(stream):
-                if (len(row) in (len(TRAVERSAL_COLUMNS), _FORMER_COLUMNS) and row[3]
-                        and row[3] != "vehicle"):  # fmt: skip
-                    out.setdefault(row[3], []).append((row[0], float(row[1]), float(row[2])))
-    except (EOFError, gzip.BadGzipFile):
-        pass  # a crash's unfinished member
-    for rows in out.values():
-        rows.sort(key=lambda r: r[1])
-    return out
+    """Each taxi's traversals in `path` (`TraversalTable.fleet`); None if the run wrote
+    no such file."""
+    return TraversalTable.read(path).fleet() if path.exists() else None
