@@ -8,9 +8,12 @@ the previous version or the whole new one.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+import functools
+import gc
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ParamSpec, TypeVar
 
 import numpy as np
 
@@ -18,12 +21,14 @@ from cosim._io import atomic_path, ensure_output_dir, write_csv_atomic, write_js
 from cosim.events import EpochDone, read_events
 from cosim.metrics import REQUEST_COLUMNS, Outcome, RunEvents, driven_log, summarize_run
 from cosim.traffic.outputs import personinfo_rides
-from cosim.traffic.traversals import TRAVERSALS_FILE, fleet_traversals, read_traversals
+from cosim.traffic.traversals import TRAVERSALS_FILE, TraversalTable
 
 EPOCH_COLUMNS = ["t", "n_new", "n_pool", "n_rv_edges", "n_trips", "ilp_s", "total_s",
                  "objective", "n_assigned", "n_rebalanced", "n_rejected", "n_skipped",
                  "ilp_status", "idle_share"]  # fmt: skip
 RESULT_FILES = ("summary.json", "requests.csv", "epochs.csv")
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def epoch_row(e: EpochDone) -> list[Any]:
@@ -34,12 +39,36 @@ def epoch_row(e: EpochDone) -> list[Any]:
                                           round(e.idle_share, 4)]  # fmt: skip
 
 
+def _gc_paused(f: Callable[P, R]) -> Callable[P, R]:
+    """`f` with Python's cyclic collector paused. Replaying and summing up a run build
+    millions of objects that live to its end: on the default run the collector took
+    0.9-1.1 s of the results' time walking them over and over (0.01 s paused)."""
+
+    @functools.wraps(f)
+    def paused(*args: P.args, **kwargs: P.kwargs) -> R:
+        if not gc.isenabled():
+            return f(*args, **kwargs)
+        gc.disable()
+        try:
+            return f(*args, **kwargs)
+        finally:
+            # What survives goes to the oldest generation unwalked (both calls only move
+            # lists): else the first young pass after would walk all of it once more.
+            gc.freeze()
+            gc.unfreeze()
+            gc.enable()
+
+    return paused
+
+
+@_gc_paused
 def replay(out_dir: Path) -> RunEvents:
     """The run's events in `out_dir`, replayed (an empty run if there are none)."""
     path = out_dir / "events.jsonl"
     return RunEvents.replay(read_events(path)) if path.exists() else RunEvents()
 
 
+@_gc_paused
 def write_results(
     out_dir: Path, *, status: str, max_wait_s: float, max_delay_s: float, wall_time_s: float,
     figures: bool = True, extra_faults: dict[str, int] | None = None,
@@ -50,12 +79,15 @@ def write_results(
     returns the replayed run and its summary."""
     run = replay(out_dir) if run is None else run
     rides = personinfo_rides(out_dir / "sumo" / "personinfo.xml")
-    traversals = fleet_traversals(out_dir / TRAVERSALS_FILE)
+    path = out_dir / TRAVERSALS_FILE
+    table = TraversalTable.read(path) if path.exists() else None  # read once for both uses
+    traversals = table.fleet() if table is not None else None
     graph = _network_of(run)
     if traversals is not None and graph is not None:
         run.log = driven_log(run.log, traversals, dict(zip(graph.link_ids, graph.length_m,
                                                            strict=True)))  # fmt: skip
-    direct_s = realized_direct_s(out_dir, run, graph) if graph is not None else None
+    direct_s = (realized_direct_s(table, run, graph)
+                if graph is not None and table is not None else None)  # fmt: skip
     results, summary = summarize_run(run, status=status, max_wait_s=max_wait_s,
                                      max_delay_s=max_delay_s, wall_time_s=wall_time_s,
                                      rides=rides, traversals=traversals,
@@ -71,6 +103,18 @@ def write_results(
     return run, summary
 
 
+def import_for_results() -> None:
+    """Import the modules `write_results` loads lazily (matplotlib, numba's searches,
+    the network's graph), so that a process waiting on its run can do it meanwhile: in
+    a profile of the default run's results (cProfile) they took 1.3 of 8.2 s."""
+    import importlib
+
+    for name in ("cosim.graph", "cosim.ruler", "cosim.paths", "cosim.plots",
+                 "matplotlib.pyplot"):  # fmt: skip
+        with contextlib.suppress(Exception):  # the results' own import says what failed
+            importlib.import_module(name)
+
+
 def _network_of(run: RunEvents) -> Any:
     """The run's link graph, or None if the run never said, or its network is gone."""
     from cosim.graph import load_link_graph
@@ -80,16 +124,15 @@ def _network_of(run: RunEvents) -> Any:
     return load_link_graph(run.started.network)
 
 
-def realized_direct_s(out_dir: Path, run: RunEvents, graph: Any) -> dict[str, float] | None:
-    """Each request's direct time over the link times SUMO realized in the run on
-    `graph` (`cosim.ruler`); None without the run's traversal record."""
+def realized_direct_s(
+    table: TraversalTable, run: RunEvents, graph: Any
+) -> dict[str, float] | None:  # fmt: skip
+    """Each request's direct time over the link times SUMO realized in the run (its
+    traversals in `table`) on `graph` (`cosim.ruler`); None if there are none."""
     from cosim.ruler import direct_times_s, realized_profile
 
-    path = out_dir / TRAVERSALS_FILE
-    if not path.exists():
-        return None
     index = {lid: i for i, lid in enumerate(graph.link_ids)}
-    traversals = read_traversals(path, index)
+    traversals = table.traversals(index)
     records = [r for r in run.ledger.records.values()
                if r.origin in index and r.destination in index]  # fmt: skip
     if not len(traversals) or not records:

@@ -127,7 +127,7 @@ def run_supervised(
     becomes of it (see the module docstring)."""
     from cosim.dispatch.registry import policy_spec
     from cosim.forecast import PROFILE_MODES, ensure_profile
-    from cosim.results import clear_results, replay, write_results
+    from cosim.results import clear_results, import_for_results, replay, write_results
 
     # Its reference run comes first (SUMO's own dispatchers plan on nothing of ours).
     if config.dispatch.travel_times in PROFILE_MODES and not policy_spec(
@@ -164,9 +164,12 @@ def run_supervised(
             os.kill(child.pid, signum)
 
     previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    # The results' imports, meanwhile, on the core the child's SUMO leaves free.
+    imports = threading.Thread(target=import_for_results, name="cosim-imports", daemon=True)
     try:
         child.start()
         send.close()
+        imports.start()
         message: tuple[str, str, int] | None = None
         deadline = None
         while child.is_alive() or message is None:
@@ -183,6 +186,8 @@ def run_supervised(
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        if imports.is_alive():
+            imports.join()  # never leave an import half done at the interpreter's exit
     code = child.exitcode
     if message is not None and message[0] == "error":
         raise CosimError(message[1])
