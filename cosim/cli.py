@@ -48,9 +48,8 @@ def _config(args: argparse.Namespace, *extra: str) -> Config:
 
 
 def _demand(args: argparse.Namespace) -> int:
-    from cosim.config import dumps
+    from cosim.config import check_route_files, dumps
     from cosim.demand.build import build_demand, write_demand
-    from cosim.traffic.background import check_route_files
 
     config = _config(args, *(["demand.strict=true"] if args.strict else []))
     check_route_files(config.traffic.route_files)
@@ -210,8 +209,8 @@ def _table(summaries: list[dict], labels: list[str]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from cosim.config import check_route_files
     from cosim.supervisor import run_supervised
-    from cosim.traffic.background import check_route_files
 
     config = _config(args)
     check_route_files(config.traffic.route_files)  # before any work, as other bad input

@@ -13,7 +13,7 @@ import hashlib
 import json
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -508,3 +508,10 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return json.dumps(value, ensure_ascii=False)  # a JSON string is a valid TOML basic string
+
+
+def check_route_files(route_files: Sequence[str | Path]) -> None:
+    """A ConfigError naming the first of `route_files` that is not a file."""
+    for name in route_files:
+        if not Path(name).is_file():
+            raise ConfigError(f"traffic.route_files: {name}: no such file")

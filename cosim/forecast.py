@@ -28,6 +28,7 @@ import dataclasses
 import hashlib
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,9 +36,11 @@ from numpy.typing import NDArray
 from cosim._io import cache_dir, exclusive
 from cosim.config import Config
 from cosim.errors import CosimError
-from cosim.graph import LinkGraph
 from cosim.ruler import LinkTimeProfile, realized_profile
 from cosim.traffic.traversals import TRAVERSALS_FILE, read_traversals
+
+if TYPE_CHECKING:
+    from cosim.graph import LinkGraph
 
 LOOKAHEAD_S = 240.0  # how far the forecast reaches; one set of times is taken there
 ANOMALY_TAU_S = 150.0

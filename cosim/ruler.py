@@ -19,13 +19,15 @@ the ruler.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.graph import LinkGraph
-from cosim.paths import binned_time_s, path_search
 from cosim.traffic.traversals import BACKGROUND, Traversals
+
+if TYPE_CHECKING:
+    from cosim.graph import LinkGraph
 
 BIN_S = 60.0
 MAX_GAP_BINS = 5
@@ -79,6 +81,10 @@ def direct_times_s(
 ) -> NDArray[np.float64]:  # fmt: skip
     """Per request, the fastest time from the start of its origin link at its request
     time to the end of its destination link, over the profile (inf if unreachable)."""
+    # Here, not at the top: a run's parent process reads profiles before it starts the
+    # run, and numba's import alone took 0.3 s of that.
+    from cosim.paths import binned_time_s, path_search
+
     origins = np.asarray(origins, np.int64)
     out = np.empty(origins.size)
     times = np.ascontiguousarray(profile.times_s)

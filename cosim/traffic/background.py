@@ -23,6 +23,7 @@ from pathlib import Path
 
 from cosim import __version__
 from cosim._io import atomic_path, cache_dir, file_digest
+from cosim.config import check_route_files
 from cosim.demand.synthetic import Trips
 from cosim.errors import ConfigError, NetworkError
 from cosim.graph import LinkGraph
@@ -173,13 +174,6 @@ def _seconds(text: str | None) -> float | None:
     for part in parts:
         value = value * 60 + part
     return value if math.isfinite(value) else None
-
-
-def check_route_files(route_files: Sequence[str | Path]) -> None:
-    """A ConfigError naming the first of `route_files` that is not a file."""
-    for name in route_files:
-        if not Path(name).is_file():
-            raise ConfigError(f"traffic.route_files: {name}: no such file")
 
 
 def user_background(
