@@ -80,3 +80,31 @@ def test_driven_log_counts_the_links_left_by_each_reading() -> None:
     assert [r.odometer_m for r in driven["idle"]] == [0.0, 0.0]
     total, empty, used = distances_m(driven)
     assert (total, empty, used) == (600.0, 300.0, 1)
+
+
+def test_results_pause_the_collector_only_while_they_work(tmp_path: Path) -> None:
+    """Replaying and writing results pause Python's cyclic collector, and leave it on
+    afterwards, after an error too, and off if it was off."""
+    import gc
+
+    from cosim.results import _gc_paused
+
+    seen: list[bool] = []
+
+    @_gc_paused
+    def work(fail: bool) -> None:
+        seen.append(gc.isenabled())
+        if fail:
+            raise ValueError("bad input")
+
+    assert gc.isenabled()
+    work(False)
+    with pytest.raises(ValueError):
+        work(True)
+    assert seen == [False, False] and gc.isenabled()
+    gc.disable()
+    try:
+        work(False)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

@@ -142,3 +142,38 @@ def test_the_sumo_child_stops_when_its_parent_is_killed(small_town: Path, tmp_pa
     assert gone, "the SUMO child ran on after its parent was killed"
     events = (out / "events.jsonl").read_text().splitlines()
     assert json.loads(events[-1])["phase"] == "close"  # it stopped SUMO cleanly
+
+
+def test_the_parent_starts_its_child_before_importing_numba_or_scipy() -> None:
+    """What `cosim run` imports before the child starts (the config, the supervisor, the
+    profile check) holds neither: they took 0.7-0.8 s of the run's wall time there, and
+    the parent imports them for the results on a thread while the child runs."""
+    code = ("import sys, cosim.cli, cosim.config, cosim.forecast, cosim.supervisor, "
+            "cosim.dispatch.registry; from cosim.config import check_route_files; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'numba', 'scipy', "
+            "'matplotlib', 'libsumo'}))")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)  # fmt: skip
+    assert done.stdout.strip() == "[]"
+
+
+def test_the_results_imports_leave_a_broken_module_to_the_results_to_report(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The parent's import thread swallows what fails (the results' own import then
+    says so, in the main thread) and imports the rest."""
+    import importlib
+
+    from cosim import results
+
+    seen: list[str] = []
+
+    def fake(name: str) -> object:
+        seen.append(name)
+        if name == "cosim.plots":
+            raise ImportError("broken")
+        return object()
+
+    monkeypatch.setattr(importlib, "import_module", fake)
+    results.import_for_results()
+    assert "cosim.plots" in seen and seen[-1] == "matplotlib.pyplot"
