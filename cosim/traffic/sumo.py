@@ -432,7 +432,15 @@ class SumoKernel:
                     queue.append(x)
         if self._meso:
             if len(moved) < len(ids):
-                same += set(ids).difference(x for x, _ in moved)
+                seg_now, place = self._segment, self._place
+                for x in set(ids).difference(x for x, _ in moved):
+                    if place[seg_now[x]][0].startswith(":"):
+                        # Just onto a junction's internal edge: most are on their next
+                        # link by the next step (516,000 of 544,000 in the default run),
+                        # so it is read again then, its event time unasked.
+                        polled.add(x)
+                    else:
+                        same.append(x)
             self._wait_for_events(now, same)
 
     def _read_roads(
