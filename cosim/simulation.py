@@ -761,8 +761,8 @@ def _set_up_frozen() -> Iterator[None]:
     """While the epochs run, the collector leaves alone what the set-up built (the graph,
     the demand, the oracles): it lives to the end, and the collector's full passes over
     it took 0.38 of the default run's 38 s (0.10 frozen). It also passes over the young
-    less often (every `_YOUNG_PASS` new objects net, not 700): most of them are dead
-    by then: its time in the default run's child fell from 0.44-0.70 s to 0.17 s."""
+    less often (every `_YOUNG_PASS` new objects net, not 700), when most of them are
+    dead: its time in the default run's child fell from 0.44-0.70 s to 0.17 s."""
     gc.freeze()
     threshold = gc.get_threshold()
     gc.set_threshold(max(threshold[0], _YOUNG_PASS), *threshold[1:])
