@@ -119,9 +119,14 @@ def _rows_by_csv(members: list[bytes]) -> list[list[str]]:
     return [r for r in rows if r[:3] != ["link", "t_in", "t_out"]]
 
 
-def test_the_table_reads_what_csv_reads_member_by_member(tmp_path: Path) -> None:
+@pytest.mark.parametrize("chunk_rows", [7, 100_000])
+def test_the_table_reads_what_csv_reads_member_by_member(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chunk_rows: int
+) -> None:  # fmt: skip
     """Random chunks over several members, a crash's cut member last: the table's
-    traversals and taxi rows are those of the whole members as csv reads them."""
+    traversals and taxi rows are those of the whole members as csv reads them, parsed
+    in chunks of a few rows or all at once."""
+    monkeypatch.setattr("cosim.traffic.traversals._CHUNK_ROWS", chunk_rows)
     rng = np.random.default_rng(5)
     links, fleet = ["a", "b", "c:1", "-d_0"], ["taxi0", "taxi1", "taxi2"]
     path = tmp_path / "t.csv.gz"

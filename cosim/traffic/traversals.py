@@ -22,11 +22,12 @@ from __future__ import annotations
 import csv
 import gzip
 import zlib
+from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from functools import cached_property
-from itertools import compress, repeat
+from itertools import repeat
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -318,14 +319,22 @@ def _whole_s(times_s: NDArray[np.float64]) -> list[str]:
 
 
 class TraversalTable:
-    """The rows of a traversal file (as `append_traversals` writes it), as columns of
-    strings: parsed once for every reading of them.
+    """The rows of a traversal file (as `append_traversals` writes it), parsed once for
+    every reading of them: each name (of a link, a next link or a taxi) as a number
+    into `names`, the times as floats.
 
     A last member cut short by a crash is dropped with whatever it held.
     """
 
-    def __init__(self, columns: Sequence[list[str]]) -> None:
-        self.columns = list(columns)  # link, t_in, t_out, vehicle, next[, stopped]
+    def __init__(
+        self, names: list[str], link: NDArray[np.int64], t_in_s: NDArray[np.float64],
+        t_out_s: NDArray[np.float64], vehicle: NDArray[np.int64], next_link: NDArray[np.int64],
+        stopped: NDArray[np.bool_] | None,
+    ) -> None:  # fmt: skip
+        """`stopped` None: a file from before that column (every taxi row counts)."""
+        self.names = names
+        self.link, self.t_in_s, self.t_out_s = link, t_in_s, t_out_s
+        self.vehicle, self.next_link, self.stopped = vehicle, next_link, stopped
 
     @classmethod
     def read(cls, path: Path) -> TraversalTable:
@@ -333,82 +342,109 @@ class TraversalTable:
         text = _complete_members(path).decode("utf-8")
         if "\r" in text:
             text = text.replace("\r\n", "\n")
+        quoted = '"' in text
         lines = text.split("\n")
+        del text
         if lines and not lines[-1]:
             lines.pop()
+        first = 0
         if lines and tuple(lines[0].split(",")) in (TRAVERSAL_COLUMNS,
                                                     TRAVERSAL_COLUMNS[:_FORMER_COLUMNS]):
-            lines = lines[1:]  # fmt: skip
-        if not lines:
-            return cls([])
+            first = 1  # fmt: skip
+        columns = _Columns()
         widths = (len(TRAVERSAL_COLUMNS), _FORMER_COLUMNS)
-        width = lines[0].count(",") + 1  # one file has one width
-        if (width in widths and '"' not in text
-                and set(map(str.count, lines, repeat(","))) == {width - 1}):  # fmt: skip
-            # Every row plain and whole, as our writer leaves them: one split for the
-            # lot. Row by row (csv.reader, a list per row) took 1.0-1.4 s of the default
-            # run's 578,700 rows, against 0.2 s.
-            flat = ",".join(lines).split(",")
-            return cls([flat[k::width] for k in range(width)])
-        rows = list(csv.reader(lines))
-        width = len(rows[0])
-        if width not in widths:
-            return cls([])
-        rows = [r for r in rows if len(r) == width]
-        return cls([list(c) for c in zip(*rows, strict=True)] if rows else [])
+        width = lines[first].count(",") + 1 if len(lines) > first else 0  # one file, one width
+        if (width in widths and not quoted
+                and set(map(str.count, lines[first:], repeat(","))) == {width - 1}):  # fmt: skip
+            # Every row plain and whole, as our writer leaves them: one split for many
+            # rows. Row by row (csv.reader, a list per row) took 1.0-1.4 s of the default
+            # run's 578,700 rows. In chunks, so that the strings of few rows are held.
+            for start in range(first, len(lines), _CHUNK_ROWS):
+                flat = ",".join(lines[start:start + _CHUNK_ROWS]).split(",")
+                columns.add([flat[k::width] for k in range(width)])
+        elif len(lines) > first:
+            rows = list(csv.reader(lines[first:]))
+            width = len(rows[0])
+            rows = [r for r in rows if len(r) == width]
+            if width in widths and rows:
+                columns.add([list(c) for c in zip(*rows, strict=True)])
+        return columns.table(former=width == _FORMER_COLUMNS)
 
     def __len__(self) -> int:
-        return len(self.columns[0]) if self.columns else 0
+        return int(self.link.size)
 
     def traversals(self, link_index: Mapping[str, int],
                    fleet_index: Mapping[str, int] | None = None) -> Traversals:  # fmt: skip
         """The rows on links of `link_index`. A taxi's row is the fleet's whether or
         not `fleet_index` names it (those it does not name are numbered after the ones
         it does, in the file's order)."""
-        if not len(self):
-            return Traversals.empty()
-        links = np.array([link_index.get(x, -1) for x in self.columns[0]], np.int64)
+        lut = np.array([link_index.get(name, -1) for name in self.names], np.int64)
+        links = lut[self.link]
         keep = links >= 0
         if not keep.any():
             return Traversals.empty()
-        kept = np.flatnonzero(keep).tolist()
-        vehicles = [self.columns[3][k] for k in kept]
+        vehicle = self.vehicle[keep]
+        taxi_rows = vehicle != self._no_vehicle
         fleet = dict(fleet_index or {})
-        taxi = np.array([fleet.setdefault(v, len(fleet)) if v else BACKGROUND
-                         for v in vehicles], np.int64)  # fmt: skip
-        if len(self.columns) == _FORMER_COLUMNS:  # every taxi row counts as stopped
-            stopped = taxi != BACKGROUND
-        else:
-            flags = self.columns[5]
-            stopped = np.array([flags[k] == "1" for k in kept], bool) & (taxi != BACKGROUND)
-        return Traversals(
-            links[keep], self.t_in_s[keep], self.t_out_s[keep], taxi,
-            np.array([link_index.get(self.columns[4][k], -1) for k in kept], np.int64),
-            stopped,
-        )  # fmt: skip
+        codes, first_row = np.unique(vehicle[taxi_rows], return_index=True)
+        numbers = np.full(len(self.names), BACKGROUND, np.int64)
+        for code in codes[np.argsort(first_row)].tolist():  # in the file's order
+            numbers[code] = fleet.setdefault(self.names[code], len(fleet))
+        stopped = taxi_rows if self.stopped is None else taxi_rows & self.stopped[keep]
+        return Traversals(links[keep], self.t_in_s[keep], self.t_out_s[keep], numbers[vehicle],
+                          lut[self.next_link[keep]], stopped)  # fmt: skip
 
     def fleet(self) -> dict[str, list[tuple[str, float, float]]]:
         """Each taxi's rows as (link, entered, left), in the order it entered them; left
         is nan for the link it was on when the run ended."""
         out: dict[str, list[tuple[str, float, float]]] = {}
-        if not len(self):
-            return out
-        link, vehicle = self.columns[0], self.columns[3]
-        taxi = list(compress(range(len(vehicle)), vehicle))  # the rows naming a vehicle
-        t_in, t_out = self.t_in_s[taxi].tolist(), self.t_out_s[taxi].tolist()
-        for k, a, b in zip(taxi, t_in, t_out, strict=True):
-            out.setdefault(vehicle[k], []).append((link[k], a, b))
-        for rows in out.values():
-            rows.sort(key=lambda r: r[1])
+        rows = np.flatnonzero(self.vehicle != self._no_vehicle)
+        names = self.names
+        for v, link, a, b in zip(self.vehicle[rows].tolist(), self.link[rows].tolist(),
+                                 self.t_in_s[rows].tolist(), self.t_out_s[rows].tolist(),
+                                 strict=True):  # fmt: skip
+            out.setdefault(names[v], []).append((names[link], a, b))
+        for taxi in out.values():
+            taxi.sort(key=lambda r: r[1])
         return out
 
-    @cached_property
-    def t_in_s(self) -> NDArray[np.float64]:
-        return np.array(self.columns[1], np.float64)
+    @property
+    def _no_vehicle(self) -> int:
+        """The number of the empty name, a background row's `vehicle`."""
+        return self.names.index("") if "" in self.names else -1
 
-    @cached_property
-    def t_out_s(self) -> NDArray[np.float64]:
-        return np.array(self.columns[2], np.float64)
+
+_CHUNK_ROWS = 100_000
+
+
+class _Columns:
+    """A traversal table built chunk by chunk of string columns."""
+
+    def __init__(self) -> None:
+        self.codes: defaultdict[str, int] = defaultdict()
+        self.codes.default_factory = self.codes.__len__  # a new name takes the next number
+        self.parts: list[list[NDArray[Any]]] = []
+        self.flags: list[NDArray[np.bool_]] = []
+
+    def add(self, columns: list[list[str]]) -> None:
+        code = self.codes.__getitem__
+        self.parts.append([
+            np.array(list(map(code, columns[0])), np.int64),
+            np.array(columns[1], np.float64), np.array(columns[2], np.float64),
+            np.array(list(map(code, columns[3])), np.int64),
+            np.array(list(map(code, columns[4])), np.int64),
+        ])  # fmt: skip
+        if len(columns) > _FORMER_COLUMNS:
+            self.flags.append(np.array([f == "1" for f in columns[5]], bool))
+
+    def table(self, *, former: bool) -> TraversalTable:
+        names = list(self.codes)
+        if not self.parts:
+            empty = np.zeros(0, np.int64)
+            return TraversalTable(names, empty, np.zeros(0), np.zeros(0), empty, empty, None)
+        link, t_in, t_out, vehicle, nxt = (np.concatenate(c) for c in zip(*self.parts, strict=True))
+        stopped = None if former else np.concatenate(self.flags)
+        return TraversalTable(names, link, t_in, t_out, vehicle, nxt, stopped)
 
 
 def _complete_members(path: Path) -> bytes:
