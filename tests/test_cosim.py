@@ -506,3 +506,42 @@ def test_parked_taxis_left_unread_until_rerouted_miss_no_traversal(
     assert len(rows[True]) > 1_000 and taxi_rows
     assert rows[False] == rows[True]
     assert taxi_reads[False] < 0.5 * taxi_reads[True]
+
+
+def test_the_compiled_reads_record_what_the_python_reads_do(
+    small_town: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A whole run with taxis (dispatched, rerouted, parked) records the same
+    traversals and makes the same decisions with the lazy reads compiled as with
+    them in Python."""
+    from cosim.traffic import native
+    from cosim.traffic.sumo import SumoKernel
+    from cosim.traffic.traversals import TRAVERSALS_FILE
+
+    if native.load() is None:
+        pytest.skip("no C++ compiler or headers here (test_native checks that they build)")
+    chosen = []
+    pick = SumoKernel._compiled_reads
+
+    def seen(kernel: SumoKernel) -> object:
+        chosen.append(pick(kernel))
+        return chosen[-1]
+
+    monkeypatch.setattr(SumoKernel, "_compiled_reads", seen)
+    timing = {"total_s", "ilp_s"}  # the epochs' wall-clock times, never the same twice
+    rows, events = {}, {}
+    for compiled in (True, False):
+        monkeypatch.setattr(SumoKernel, "native_reads", compiled)
+        out = tmp_path / str(compiled)
+        assert EpochLoop(town_config(small_town), out, progress=False).run() == "complete"
+        with gzip.open(out / TRAVERSALS_FILE, "rt") as stream:
+            rows[compiled] = sorted(stream.read().splitlines()[1:])
+        events[compiled] = sorted(
+            json.dumps({k: v for k, v in json.loads(line).items()
+                        if "wall" not in k and k not in timing}, sort_keys=True)
+            for line in (out / "events.jsonl").read_text().splitlines())  # fmt: skip
+    assert chosen[0] is not None and chosen[1] is None
+    assert sum(r.split(",")[3].startswith("taxi") for r in rows[True]) > 100
+    assert rows[True] == rows[False]
+    assert sum('"pickup"' in e for e in events[True]) > 10
+    assert events[True] == events[False]

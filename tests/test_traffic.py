@@ -15,6 +15,7 @@ import sumolib
 from cosim.config import load_config
 from cosim.demand.synthetic import generate_trips
 from cosim.network.netconvert import sumo_binary
+from cosim.traffic import native
 from cosim.traffic.background import count_vehicles, routed_background
 from cosim.traffic.run import run_background
 from cosim.traffic.speeds import MIN_SPEED_MPS, SpeedSampler
@@ -80,13 +81,16 @@ def _netgenerate(net: Path, *options: str) -> Path:
 
 
 def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
-                options: tuple[str, ...] = (), duration_s: float = 900.0) -> list:
-    """`duration_s` of heavy traffic from `begin_s`, five vehicles removed after 300 s."""
+                options: tuple[str, ...] = (), duration_s: float = 900.0,
+                compiled: bool = True) -> list:  # fmt: skip
+    """`duration_s` of heavy traffic from `begin_s`, five vehicles removed after 300 s
+    (the lazy reads `compiled` or in Python)."""
     index = {lid: i for i, lid in enumerate(style_graph.link_ids)}
     kernel = SumoKernel(NET, style_graph.link_ids, route_files=[path], begin_s=begin_s,
                         end_s=begin_s + duration_s, scale=1.0, seed=0,
                         extra_options=options)  # fmt: skip
     kernel.read_every_vehicle = every_vehicle
+    kernel.native_reads = compiled
     kernel.recorder = rec = TraversalRecorder(index, {})
     with kernel:
         kernel.step_to(begin_s + 300)
@@ -95,6 +99,9 @@ def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
             kernel.remove_vehicle(v)
         rec.forget(gone)
         kernel.step_to(begin_s + duration_s)
+        # The compiled reads run where they can be built (`test_the_compiled_reads_build`).
+        assert (kernel._native is not None) == (compiled and not every_vehicle
+                                                and native.load() is not None)  # fmt: skip
         t = rec.take()
         still = sorted((v, *s) for v, s in rec.current.items())
     done = sorted(zip(t.link.tolist(), t.t_in_s.tolist(), t.t_out_s.tolist(),
@@ -102,15 +109,17 @@ def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
     return [done, still]
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 def test_reading_vehicles_only_when_they_can_have_moved_misses_no_traversal(
-    style_graph, routes, busy
+    style_graph, routes, busy, compiled: bool
 ) -> None:
     """The kernel reads a vehicle's road again only once it could have left its link
     (at its fastest lane's limit times its speed factor); in queues and at free flow
-    that gives the same traversals as reading every vehicle every step."""
+    that gives the same traversals as reading every vehicle every step, with the
+    lazy reads compiled and in Python."""
     _, path, _ = routes
     begin = busy.demand.begin_s
-    lazy = _traversals(style_graph, path, begin, every_vehicle=False)
+    lazy = _traversals(style_graph, path, begin, every_vehicle=False, compiled=compiled)
     every = _traversals(style_graph, path, begin, every_vehicle=True)
     assert len(every[0]) > 20_000
     slow = sum(1 for link, t_in, t_out, _ in every[0]
@@ -218,11 +227,12 @@ def test_reading_by_meso_event_times_misses_nothing_on_a_random_network(
     links = [e.getID() for e in edges]
     free_s = np.array([e.getLength() / e.getSpeed() for e in edges])
 
-    def traversals(every_vehicle: bool) -> tuple[list, list]:
+    def traversals(every_vehicle: bool, compiled: bool = True) -> tuple[list, list]:
         index = {lid: i for i, lid in enumerate(links)}
         kernel = SumoKernel(net, links, route_files=[trips], begin_s=0.0, end_s=900.0,
                             seed=3)  # fmt: skip
         kernel.read_every_vehicle = every_vehicle
+        kernel.native_reads = compiled
         kernel.recorder = rec = TraversalRecorder(index, {})
         with kernel:
             kernel.step_to(900.0)
@@ -236,6 +246,7 @@ def test_reading_by_meso_event_times_misses_nothing_on_a_random_network(
     slow = sum(1 for link, t_in, t_out, _ in every[0] if t_out - t_in > 3 * free_s[link] + 2)
     assert slow > 1_000  # queues, not only free flow
     assert lazy == every
+    assert traversals(False, compiled=False) == every
 
 
 @pytest.mark.parametrize("segment_m", [None, 35.0])

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from cosim.errors import CosimError
 from cosim.graph import MESO_SEGMENT_M
 from cosim.network.netconvert import sumo_binary
+from cosim.traffic import native
 from cosim.traffic.traversals import TraversalRecorder
 
 MESO_OPTIONS = [
@@ -223,6 +224,9 @@ class SumoKernel:
 
     _active: SumoKernel | None = None
     read_every_vehicle = False  # see __init__
+    # Whether a meso run's lazy reads run compiled (`cosim.traffic.native`) where they
+    # can be built; a test sets it off to compare them with the Python reads.
+    native_reads = True
     # Whether leaving the kernel on an error closes SUMO. SUMO's clean-up can crash
     # (with customers in taxis, docs/sumo-notes.md) and would hide the error; the
     # supervised child, which dies after reporting the error anyway, turns this off.
@@ -271,7 +275,10 @@ class SumoKernel:
         # can move on: from its next event time, or when the one ahead of it on its
         # segment is seen leaving (`_wait_for_events`).
         # `read_every_vehicle` reads every vehicle every step (the reference); it is a
-        # class attribute so that a test can set it for a whole run.
+        # class attribute so that a test can set it for a whole run. In meso the same
+        # lazy reads run compiled where they can (`_native`, from the first step
+        # recorded on), their state kept there instead of in the attributes below.
+        self._native: Any = None
         self._polled: set[str] = set()  # vehicles whose road is read each step
         self._route_end: dict[str, str] = {}  # taxi -> its route's last link, if only once
         # taxi -> its route's last link: where it parks, so the traversal there holds a stop
@@ -386,9 +393,23 @@ class SumoKernel:
             self._fastest_list = self._fastest_s.tolist()
             self._n_segments_list = self._n_segments.tolist()
             self._step_number = round(now / self._step_s) - 1
-            for x in v.getIDList():
-                polled.add(x)
-                factor[x] = v.getSpeedFactor(x)
+            self._native = self._compiled_reads()
+            if self._native is not None:
+                self._native.reset(recorder.link_index, self._fastest_list,
+                                   self._n_segments_list, self._step_s, self._step_number)
+                self._native.departed(v.getIDList(), {})
+            else:
+                for x in v.getIDList():
+                    polled.add(x)
+                    factor[x] = v.getSpeedFactor(x)
+        if self._native is not None:  # the same reads as below, compiled
+            self._native.departed(departed, {x: once for x, (_, once) in ends.items()})
+            ids, roads = self._native.step(now, sim.getEndingTeleportIDList(),
+                                           sim.getStartingTeleportIDList(), arrived)
+            moved = recorder.observe(now, ids, roads, arrived)
+            self._mark_parked(moved)
+            self._native.settle(now, moved, recorder.current)
+            return
         route_end = self._route_end
         for x in departed:
             polled.add(x)
@@ -442,6 +463,18 @@ class SumoKernel:
                     else:
                         same.append(x)
             self._wait_for_events(now, same)
+
+    def _compiled_reads(self) -> Any:
+        """The compiled reads (`cosim.traffic.native`), or None: in micro, where they
+        cannot be built, or where a getter they would bypass has been replaced (a test
+        counting calls, say)."""
+        if not (self._meso and self.native_reads):
+            return None
+        getters = ("getSegmentID", "getLastActionTime", "getRoadID", "getSpeedFactor")
+        if any(getattr(getattr(libsumo.vehicle, g), "__module__", None)
+               != libsumo.vehicle.__module__ for g in getters):  # fmt: skip
+            return None
+        return native.load()
 
     def _read_roads(
         self, now: float, polled: set[str], freed: set[str]
@@ -652,7 +685,10 @@ class SumoKernel:
         """Take a (background) vehicle out of the simulation now."""
         with contextlib.suppress(libsumo.TraCIException):  # gone already
             libsumo.vehicle.remove(vehicle_id)
-        self._polled |= self._left_segments([vehicle_id])  # those queued behind it move on
+        if self._native is not None:
+            self._native.removed(vehicle_id)
+        else:
+            self._polled |= self._left_segments([vehicle_id])  # those queued behind it move on
 
     def new_reservations(self) -> list[Reservation]:
         """The reservations no taxi holds yet (states new and retrieved).
@@ -772,6 +808,9 @@ class SumoKernel:
         last, once = self._last_links(taxi_id)
         self._route_last[taxi_id] = last
         if self._fastest_s is None:  # recording has not begun: every vehicle is read
+            return
+        if self._native is not None:
+            self._native.rerouted(taxi_id, once)
             return
         self._polled.add(taxi_id)
         self._route_end[taxi_id] = once
