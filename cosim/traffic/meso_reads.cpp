@@ -48,7 +48,8 @@ struct Place {  // a meso segment
     Str edge;                // "" while teleporting
     long k = -1;             // its index on the edge
     PyObject* road = nullptr;  // the road a vehicle on it is on, as a str
-    long link = -1;          // the edge's link (recorder's index), or -1
+    long road_link = -1;     // that road's link (the recorder's index), or -1
+    long link = -1;          // the edge's link, or -1
     long n = 0;              // the segments of its link (1 for an internal edge)
     bool internal = false;   // on a junction
     bool has_waiting = false;
@@ -185,6 +186,8 @@ int place(const Str& seg, const Vehicle& x) {
     }
     p.road = PyUnicode_FromStringAndSize(road.data(), static_cast<Py_ssize_t>(road.size()));
     if (p.road == nullptr) return -1;
+    auto on = S->link_index.find(road);
+    if (on != S->link_index.end()) p.road_link = on->second;
     auto link = S->link_index.find(p.edge);
     if (link != S->link_index.end()) {
         p.link = link->second;
@@ -404,8 +407,9 @@ PyObject* departed(PyObject*, PyObject* args) {
 
 PyObject* step(PyObject*, PyObject* args) {
     double now;
-    PyObject *ending, *starting, *arrived;
-    if (!PyArg_ParseTuple(args, "dOOO", &now, &ending, &starting, &arrived) || !need_state())
+    PyObject *ending, *starting, *arrived, *current;
+    if (!PyArg_ParseTuple(args, "dOOOO!", &now, &ending, &starting, &arrived, &PyDict_Type,
+                          &current) || !need_state())
         return nullptr;
     Ids list;
     if (!vehicles_in(ending, list)) return nullptr;
@@ -439,20 +443,30 @@ PyObject* step(PyObject*, PyObject* args) {
     for (int i : freed)
         if (S->vehicles[i].freed_mark == mark) still.push_back(i);  // not arrived
     if (!read_roads(now, std::move(still))) return nullptr;
-    PyObject* ids = PyList_New(static_cast<Py_ssize_t>(S->ids.size()));
-    PyObject* roads = PyList_New(static_cast<Py_ssize_t>(S->ids.size()));
+    // Only those the recorder would not pass over: on a link, and on another than the
+    // one `current` has them on (a move within a link, or onto a junction, is not
+    // the recorder's). `settle` still sees them all.
+    PyObject* ids = PyList_New(0);
+    PyObject* roads = PyList_New(0);
     if (ids == nullptr || roads == nullptr) {
         Py_XDECREF(ids);
         Py_XDECREF(roads);
         return nullptr;
     }
-    for (size_t k = 0; k < S->ids.size(); ++k) {
-        const Vehicle& v = S->vehicles[S->ids[k]];
-        PyObject* road = S->places[v.seg_id].road;
-        Py_INCREF(v.py);
-        Py_INCREF(road);
-        PyList_SET_ITEM(ids, static_cast<Py_ssize_t>(k), v.py);
-        PyList_SET_ITEM(roads, static_cast<Py_ssize_t>(k), road);
+    for (int i : S->ids) {
+        const Vehicle& v = S->vehicles[i];
+        const Place& p = S->places[v.seg_id];
+        if (p.road_link < 0) continue;
+        PyObject* state = PyDict_GetItemWithError(current, v.py);
+        if (state != nullptr && PyTuple_Check(state) && PyTuple_GET_SIZE(state) > 0) {
+            long link = PyLong_AsLong(PyTuple_GET_ITEM(state, 0));
+            if (link == p.road_link) continue;
+        }
+        if (PyErr_Occurred() || PyList_Append(ids, v.py) < 0 || PyList_Append(roads, p.road) < 0) {
+            Py_DECREF(ids);
+            Py_DECREF(roads);
+            return nullptr;
+        }
     }
     return Py_BuildValue("(NN)", ids, roads);
 }
@@ -565,7 +579,8 @@ PyMethodDef methods[] = {
     {"departed", departed, METH_VARARGS,
      "departed(vehicles, route_ends): read from now on; route_ends for the taxis"},
     {"step", step, METH_VARARGS,
-     "step(now, ending_teleports, starting_teleports, arrived) -> (vehicles, roads)"},
+     "step(now, ending_teleports, starting_teleports, arrived, recorder_current) -> "
+     "(vehicles, roads): those on a new link"},
     {"settle", settle, METH_VARARGS,
      "settle(now, moved, recorder_current): when to read each vehicle next"},
     {"rerouted", rerouted, METH_VARARGS, "rerouted(taxi, once): read it every step again"},

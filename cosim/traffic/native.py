@@ -9,7 +9,7 @@ itself: `cosim.traffic.sumo` stays the one module that does.
 
 The build needs a C++ compiler, the interpreter's headers and the headers that the
 eclipse-sumo package ships. It runs once per source, SUMO library and interpreter,
-into the cache (`cosim._io.cache_dir`), and takes about two seconds. Where it
+into the cache (`cosim._io.cache_dir`), and takes a few seconds (4 s here). Where it
 cannot be built, `load` returns None and the kernel reads from Python, with the
 same results: only slower.
 """

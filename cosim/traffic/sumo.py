@@ -1,4 +1,5 @@
-"""The SUMO kernel: the only module that imports libsumo.
+"""The SUMO kernel: the only module that imports libsumo. (The recording's compiled
+reads, `cosim.traffic.native`, call libsumo's C++ API from C++, for this module.)
 
 One `SumoKernel` wraps one mesoscopic SUMO run: start, advance, read link
 states in one batch, close. libsumo holds a single simulation per process,
@@ -405,7 +406,8 @@ class SumoKernel:
         if self._native is not None:  # the same reads as below, compiled
             self._native.departed(departed, {x: once for x, (_, once) in ends.items()})
             ids, roads = self._native.step(now, sim.getEndingTeleportIDList(),
-                                           sim.getStartingTeleportIDList(), arrived)
+                                           sim.getStartingTeleportIDList(), arrived,
+                                           recorder.current)
             moved = recorder.observe(now, ids, roads, arrived)
             self._mark_parked(moved)
             self._native.settle(now, moved, recorder.current)
