@@ -512,8 +512,8 @@ def test_the_compiled_reads_record_what_the_python_reads_do(
     small_town: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A whole run with taxis (dispatched, rerouted, parked) records the same
-    traversals and makes the same decisions with the lazy reads compiled as with
-    them in Python."""
+    traversals and makes the same decisions with the lazy reads (and the taxis' and
+    next edges' reads) compiled as with them in Python."""
     from cosim.traffic import native
     from cosim.traffic.sumo import SumoKernel
     from cosim.traffic.traversals import TRAVERSALS_FILE

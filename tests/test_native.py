@@ -60,3 +60,7 @@ def test_the_module_checks_its_calls() -> None:
         module.departed([1], {})
     with pytest.raises(TypeError):
         module.settle(1.0, [("v",)], {})
+    with pytest.raises(TypeError):
+        module.taxis(3)
+    with pytest.raises(TypeError):
+        module.next_edges([None])

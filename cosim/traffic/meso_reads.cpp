@@ -22,6 +22,7 @@
 #include <cstdlib>
 #include <string>
 #include <unordered_map>
+#include <unordered_set>
 #include <utility>
 #include <vector>
 
@@ -573,6 +574,94 @@ PyObject* counts(PyObject*, PyObject*) {
                          S->event_reads, "polled", polled);
 }
 
+// ------------------------------------------------- per-epoch reads, with no state
+
+PyObject* str_of(const Str& s) {
+    return PyUnicode_FromStringAndSize(s.data(), static_cast<Py_ssize_t>(s.size()));
+}
+
+// `SumoKernel.taxis`' reads: (name, road, lane position, persons, odometer) of each
+// named vehicle in the simulation, in the order named.
+PyObject* taxis(PyObject*, PyObject* args) {
+    PyObject* names;
+    if (!PyArg_ParseTuple(args, "O", &names)) return nullptr;
+    PyObject* fast = PySequence_Fast(names, "taxis: a sequence of names");
+    if (fast == nullptr) return nullptr;
+    PyObject* out = PyList_New(0);
+    if (out == nullptr) {
+        Py_DECREF(fast);
+        return nullptr;
+    }
+    try {
+        std::vector<Str> here = libsumo::Vehicle::getIDList();
+        std::unordered_set<Str> present(here.begin(), here.end());
+        Str x;
+        for (Py_ssize_t i = 0; i < PySequence_Fast_GET_SIZE(fast); ++i) {
+            PyObject* name = PySequence_Fast_GET_ITEM(fast, i);
+            Py_ssize_t n = 0;
+            const char* c = PyUnicode_AsUTF8AndSize(name, &n);
+            if (c == nullptr) throw std::bad_alloc();  // the Python error stays set
+            x.assign(c, static_cast<size_t>(n));
+            if (!present.count(x)) continue;
+            const Str road = libsumo::Vehicle::getRoadID(x);
+            const double pos_m = libsumo::Vehicle::getLanePosition(x);
+            const std::vector<Str> persons = libsumo::Vehicle::getPersonIDList(x);
+            const double odometer_m = libsumo::Vehicle::getDistance(x);
+            PyObject* riding = PyTuple_New(static_cast<Py_ssize_t>(persons.size()));
+            if (riding == nullptr) throw std::bad_alloc();
+            for (size_t k = 0; k < persons.size(); ++k)
+                PyTuple_SET_ITEM(riding, static_cast<Py_ssize_t>(k), str_of(persons[k]));
+            PyObject* row = Py_BuildValue("(ONdNd)", name, str_of(road), pos_m, riding, odometer_m);
+            if (row == nullptr || PyList_Append(out, row) < 0) {
+                Py_XDECREF(row);
+                throw std::bad_alloc();
+            }
+            Py_DECREF(row);
+        }
+    } catch (const std::exception& e) {
+        Py_DECREF(fast);
+        Py_DECREF(out);
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, e.what());
+        return nullptr;
+    }
+    Py_DECREF(fast);
+    return out;
+}
+
+// `SumoKernel.next_edges`: each vehicle's next edge on its route ("" at its last edge,
+// or if it is gone).
+PyObject* next_edges(PyObject*, PyObject* args) {
+    PyObject* names;
+    if (!PyArg_ParseTuple(args, "O", &names)) return nullptr;
+    PyObject* fast = PySequence_Fast(names, "next_edges: a sequence of names");
+    if (fast == nullptr) return nullptr;
+    const Py_ssize_t count = PySequence_Fast_GET_SIZE(fast);
+    PyObject* out = PyList_New(count);
+    if (out == nullptr) {
+        Py_DECREF(fast);
+        return nullptr;
+    }
+    for (Py_ssize_t i = 0; i < count; ++i) {
+        const char* c = PyUnicode_AsUTF8(PySequence_Fast_GET_ITEM(fast, i));
+        if (c == nullptr) {
+            Py_DECREF(fast);
+            Py_DECREF(out);
+            return nullptr;
+        }
+        Str next;
+        try {
+            Str x(c);
+            std::vector<Str> route = libsumo::Vehicle::getRoute(x);
+            long k = libsumo::Vehicle::getRouteIndex(x);
+            if (k >= 0 && k + 1 < static_cast<long>(route.size())) next = route[k + 1];
+        } catch (const std::exception&) {  // gone
+        }
+        PyList_SET_ITEM(out, i, str_of(next));
+    }
+    Py_DECREF(fast);
+    return out;
+}
+
 PyMethodDef methods[] = {
     {"reset", reset, METH_VARARGS,
      "reset(link_index, fastest_s, n_segments, step_s, step_number): a new recording"},
@@ -586,6 +675,9 @@ PyMethodDef methods[] = {
     {"rerouted", rerouted, METH_VARARGS, "rerouted(taxi, once): read it every step again"},
     {"removed", removed, METH_VARARGS, "removed(vehicle): those queued behind it move on"},
     {"counts", counts, METH_NOARGS, "counts() -> the reads so far"},
+    {"taxis", taxis, METH_VARARGS,
+     "taxis(names) -> [(name, road, lane_pos, persons, odometer)] of those present"},
+    {"next_edges", next_edges, METH_VARARGS, "next_edges(names) -> each one's next edge"},
     {nullptr, nullptr, 0, nullptr},
 };
 

@@ -467,12 +467,14 @@ class SumoKernel:
             self._wait_for_events(now, same)
 
     def _compiled_reads(self) -> Any:
-        """The compiled reads (`cosim.traffic.native`), or None: in micro, where they
-        cannot be built, or where a getter they would bypass has been replaced (a test
-        counting calls, say)."""
+        """The compiled reads (`cosim.traffic.native`: the recording's, and `taxis` and
+        `next_edges`), or None: in micro, where they cannot be built, or where a getter
+        they would bypass has been replaced (a test counting calls, say)."""
         if not (self._meso and self.native_reads):
             return None
-        getters = ("getSegmentID", "getLastActionTime", "getRoadID", "getSpeedFactor")
+        getters = ("getSegmentID", "getLastActionTime", "getRoadID", "getSpeedFactor",
+                   "getIDList", "getLanePosition", "getPersonIDList", "getDistance",
+                   "getRoute", "getRouteIndex")  # fmt: skip
         if any(getattr(getattr(libsumo.vehicle, g), "__module__", None)
                != libsumo.vehicle.__module__ for g in getters):  # fmt: skip
             return None
@@ -715,6 +717,8 @@ class SumoKernel:
 
     def taxis(self, taxi_ids: Sequence[str]) -> list[Taxi]:
         """Position, passengers and odometer of each taxi still in the simulation."""
+        if self._native is not None:
+            return [Taxi(*row) for row in self._native.taxis(taxi_ids)]
         v = libsumo.vehicle
         present = set(v.getIDList())
         return [
@@ -832,6 +836,8 @@ class SumoKernel:
 
     def next_edges(self, vehicle_ids: Sequence[str]) -> list[str]:
         """Each vehicle's next edge on its route ("" at its last edge, or if it is gone)."""
+        if self._native is not None:
+            return list(self._native.next_edges(vehicle_ids))
         v = libsumo.vehicle
         out = []
         for x in vehicle_ids:
