@@ -10,6 +10,7 @@ swap in SUMO's current speeds every epoch without rebuilding anything.
 from __future__ import annotations
 
 import itertools
+import math
 import os
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -431,10 +432,23 @@ def heap4_push(
     return size + 1
 
 
+@njit(cache=True, inline="always")
+def _floor_div(x: float, y: float) -> int:
+    """int(x // y), Python's floor division, whose compiled form calls fmod: here only
+    where x / y lies within a hair of a whole number. Elsewhere the rounded quotient
+    (off by far less than the hair) has the exact quotient's floor. The searches ask
+    this of every link they settle."""
+    q = x / y
+    f = math.floor(q)
+    if q - f > 1e-9 and f + 1.0 - q > 1e-9:
+        return int(f)
+    return int(x // y)
+
+
 @njit(cache=True)
 def binned_time_s(times: FloatArray, t0: float, bin_s: float, link: int, t: float) -> float:
     """The time on `link` of a vehicle entering at `t` (`set_time_dependent`'s bins)."""
-    k = min(max(int((t - t0) // bin_s), 0), times.shape[1] - 1)
+    k = min(max(_floor_div(t - t0, bin_s), 0), times.shape[1] - 1)
     return times[link, k]
 
 
@@ -449,7 +463,7 @@ def _latest_entry_s(times: FloatArray, t0: float, bin_s: float, link: int,
     """The latest time one may enter `link` and leave it by `leave_by` (binned times:
     the latest bin whose time still fits, capped just before that bin's end)."""
     last = times.shape[1] - 1
-    k = min(max(int((leave_by - t0) // bin_s), 0), last)
+    k = min(max(_floor_div(leave_by - t0, bin_s), 0), last)
     while True:
         enter = leave_by - times[link, k]
         if k == 0 or enter >= t0 + k * bin_s:
