@@ -55,7 +55,12 @@ struct Place {  // a meso segment
     bool internal = false;   // on a junction
     bool has_waiting = false;
     Ids waiting;             // vehicles queued on it, when it is their last segment
+    // The segments vehicles were next read on (the first few): most reads that find a
+    // vehicle moved find it on one of them, named without a lookup by name.
+    std::vector<std::pair<Str, int>> next;
 };
+
+constexpr size_t NEXT_KEPT = 8;
 
 struct State {
     std::vector<Vehicle> vehicles;
@@ -202,6 +207,17 @@ int place(const Str& seg, const Vehicle& x) {
     return id;
 }
 
+// The segment named `seg`, that vehicle `x` has just been read on.
+int place_after(const Vehicle& x, const Str& seg) {
+    if (!x.has_seg) return place(seg, x);
+    for (const auto& kv : S->places[x.seg_id].next)
+        if (kv.first == seg) return kv.second;
+    int id = place(seg, x);  // may grow `places`: the one left is indexed anew below
+    auto& next = S->places[x.seg_id].next;
+    if (id >= 0 && next.size() < NEXT_KEPT) next.emplace_back(seg, id);
+    return id;
+}
+
 // `SumoKernel._read_roads`: reads the polled vehicles and the `freed` (and those freed
 // by any of them leaving its segment), each once, into `ids` and `same`.
 bool read_roads(double now, Ids freed) {
@@ -261,7 +277,7 @@ bool read_roads(double now, Ids freed) {
                 S->same.push_back(i);
                 continue;
             }
-            int at = place(seg, v);
+            int at = place_after(v, seg);
             if (at < 0) return false;
             if (v.has_seg && S->places[v.seg_id].has_waiting) left.push_back(i);
             S->ids.push_back(i);
