@@ -22,13 +22,15 @@ def test_the_compiled_reads_build_where_a_compiler_is(tmp_path: Path) -> None:
 
 
 def test_a_failed_build_leaves_nothing_and_reads_from_python(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     if native._inputs() is None:
         pytest.skip("no C++ compiler or headers here")
     monkeypatch.setenv("CXX", "false")
     assert native.build(tmp_path) is None
     assert list(tmp_path.iterdir()) == []
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "false failed" in err[0] and "reads from Python" in err[0]
     monkeypatch.setenv("COSIM_CACHE_DIR", str(tmp_path))
     native.load.cache_clear()
     try:

@@ -33,6 +33,9 @@ from cosim._io import cache_dir
 
 SOURCE = Path(__file__).with_name("meso_reads.cpp")
 NAME = "_meso_reads"
+# No -ffast-math: the read times are compared with the Python code's, operation for
+# operation.
+FLAGS = ["-O2", "-std=c++17", "-shared", "-fPIC", "-fvisibility=hidden"]
 
 
 def _package_dir(name: str) -> Path | None:
@@ -59,17 +62,21 @@ def _inputs() -> tuple[Path, Path, Path, str] | None:
 
 
 def _key(library: Path, compiler: str) -> str:
-    """What the build depends on: the source, the SUMO library and the interpreter."""
+    """What the build depends on: the source, its flags, the SUMO library and the
+    interpreter."""
     stat = library.stat()
-    parts = [SOURCE.read_bytes(), str(library).encode(), str(stat.st_size).encode(),
-             str(stat.st_mtime_ns).encode(), sys.version.encode(), compiler.encode()]  # fmt: skip
+    parts = [SOURCE.read_bytes(), " ".join(FLAGS).encode(), str(library).encode(),
+             str(stat.st_size).encode(), str(stat.st_mtime_ns).encode(), sys.version.encode(),
+             compiler.encode()]  # fmt: skip
     return hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
 
 
 def build(out: Path) -> Path | None:
-    """The extension compiled into `out` (kept if there already); None if it cannot be."""
+    """The extension compiled into `out` (kept if there already); None if it cannot be,
+    with a note on stderr saying why."""
     found = _inputs()
     if found is None:
+        _note("no C++ compiler (CXX, c++ or g++) or no headers for it")
         return None
     library, headers, python, compiler = found
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
@@ -79,21 +86,26 @@ def build(out: Path) -> Path | None:
     out.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out, suffix=suffix)
     os.close(fd)
-    # No -ffast-math: the read times are compared with the Python code's, operation for
-    # operation.
-    cmd = [compiler, "-O2", "-std=c++17", "-shared", "-fPIC", "-fvisibility=hidden",
-           f"-I{python}", f"-I{headers}", str(SOURCE), "-o", tmp, str(library),
-           f"-Wl,-rpath,{library.parent}"]  # fmt: skip
+    cmd = [compiler, *FLAGS, f"-I{python}", f"-I{headers}", str(SOURCE), "-o", tmp,
+           str(library), f"-Wl,-rpath,{library.parent}"]  # fmt: skip
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         if done.returncode != 0:
+            last = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+            _note(f"{compiler} failed: {last[:200]}")
             return None
         os.replace(tmp, target)  # atomic: a run beside this one sees all of it or none
-    except (OSError, subprocess.SubprocessError):
+    except (OSError, subprocess.SubprocessError) as exc:
+        _note(f"{compiler} could not run: {exc}")
         return None
     finally:
         Path(tmp).unlink(missing_ok=True)
     return target
+
+
+def _note(why: str) -> None:
+    print(f"cosim: note: the recording's compiled reads were not built ({why}); "
+          "it reads from Python, slower", file=sys.stderr)
 
 
 @cache
@@ -112,6 +124,7 @@ def load() -> ModuleType | None:
             return None
         module = importlib.util.module_from_spec(spec)
         loader.exec_module(module)
-    except ImportError:
+    except ImportError as exc:
+        _note(f"{path.name} did not load: {exc}")
         return None
     return module
