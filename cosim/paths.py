@@ -435,12 +435,13 @@ def heap4_push(
 @njit(cache=True, inline="always")
 def _floor_div(x: float, y: float) -> int:
     """int(x // y), Python's floor division, whose compiled form calls fmod: here only
-    where x / y lies within a hair of a whole number. Elsewhere the rounded quotient
-    (off by far less than the hair) has the exact quotient's floor. The searches ask
-    this of every link they settle."""
+    where x / y lies within a hair (a billionth of it, or of 1) of a whole number.
+    Elsewhere the rounded quotient (off by a ten-millionth of the hair at most) has
+    the exact quotient's floor. The searches ask this of every link they settle."""
     q = x / y
     f = math.floor(q)
-    if q - f > 1e-9 and f + 1.0 - q > 1e-9:
+    hair = 1e-9 * max(1.0, abs(q))
+    if q - f > hair and f + 1.0 - q > hair:
         return int(f)
     return int(x // y)
 

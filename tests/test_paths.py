@@ -424,7 +424,7 @@ def test_timed_path_is_the_earliest_arrival_over_all_paths(
 @given(st.one_of(st.floats(-1e6, 1e6), st.integers(-3000, 3000).map(lambda k: k * 300.0),
                  st.integers(-3000, 3000).map(lambda k: k * 300.0 + 1e-11),
                  st.integers(-3000, 3000).map(lambda k: k * 0.1)),
-       st.sampled_from([300.0, 60.0, 0.1, 7.3, 900.0, 1.0]))  # fmt: skip
+       st.sampled_from([300.0, 60.0, 0.1, 7.3, 900.0, 1.0, 1e-3, 3e-7]))  # fmt: skip
 def test_the_compiled_floor_division_is_pythons(x: float, y: float) -> None:
     """The searches' bin of a time: Python's floor division, near whole quotients too."""
     assert _floor_div(x, y) == int(x // y)
