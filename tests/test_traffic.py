@@ -99,7 +99,7 @@ def _traversals(style_graph, path: Path, begin_s: float, *, every_vehicle: bool,
             kernel.remove_vehicle(v)
         rec.forget(gone)
         kernel.step_to(begin_s + duration_s)
-        # The compiled reads run where they can be built (`test_the_compiled_reads_build`).
+        # The compiled reads run where they can be built (tests/test_native.py).
         assert (kernel._native is not None) == (compiled and not every_vehicle
                                                 and native.load() is not None)  # fmt: skip
         t = rec.take()
