@@ -138,8 +138,14 @@ void poll(int i) {
     }
 }
 
-// `SumoKernel._read_from`: read from the step numbered ceil(steps), the next at the earliest.
+// `SumoKernel._read_from`: read from the step numbered ceil(steps), the next at the
+// earliest. A time that is no number of steps (where the Python code would raise) has
+// the vehicle read every step instead.
 void read_from(int i, double steps, long first) {
+    if (!std::isfinite(steps) || std::fabs(steps) > 1e15) {
+        poll(i);
+        return;
+    }
     long step = static_cast<long>(std::ceil(steps));
     S->due[step < first ? first : step].push_back(i);
 }
