@@ -77,7 +77,7 @@ struct State {
     Ids ids;                           // seen on another segment this step
     Ids same;                          // seen where they were this step
     unsigned mark = 0;
-    long reads = 0, event_reads = 0;
+    long reads = 0, event_reads = 0;  // for `counts`, to measure with
 
     ~State() {
         for (auto& v : vehicles) Py_XDECREF(v.py);

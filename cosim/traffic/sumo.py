@@ -58,15 +58,19 @@ MESO_OPTIONS = [
 TAXI_TYPE = "cosim_taxi"
 
 
+def _stock(name: str) -> bool:
+    """Whether libsumo's vehicle getter `name` is libsumo's own (not replaced by a test
+    counting calls, say)."""
+    wrapper = getattr(libsumo.vehicle, name)
+    return getattr(wrapper, "__module__", None) == libsumo.vehicle.__module__
+
+
 def _compiled(name: str) -> Callable[[str], Any]:
     """libsumo's compiled vehicle getter `name`, without the Python wrapper around it
     (the recording calls two of them some three million times a run). Where there is
-    none, or the wrapper has been replaced (a test counting calls, say), the getter
-    that `libsumo.vehicle` has."""
-    wrapper = getattr(libsumo.vehicle, name)
+    none, or the wrapper has been replaced, the getter that `libsumo.vehicle` has."""
     fast = getattr(getattr(libsumo, "_libsumo", None), f"vehicle_{name}", None)
-    stock = getattr(wrapper, "__module__", None) == libsumo.vehicle.__module__
-    return fast if fast is not None and stock else wrapper
+    return fast if fast is not None and _stock(name) else getattr(libsumo.vehicle, name)
 
 
 _STOP_ACTS = re.compile(r"(pickup|dropOff) (\S+) \(([^)]*)\)")  # in a stop's actType
@@ -475,8 +479,7 @@ class SumoKernel:
         getters = ("getSegmentID", "getLastActionTime", "getRoadID", "getSpeedFactor",
                    "getIDList", "getLanePosition", "getPersonIDList", "getDistance",
                    "getRoute", "getRouteIndex")  # fmt: skip
-        if any(getattr(getattr(libsumo.vehicle, g), "__module__", None)
-               != libsumo.vehicle.__module__ for g in getters):  # fmt: skip
+        if not all(map(_stock, getters)):
             return None
         return native.load()
 
