@@ -66,8 +66,10 @@ class TravelTimeOracle:
         )
         self.speeds_mps: FloatArray = graph.speed_limit_mps
         self.link_time_s: FloatArray = graph.link_time_s(meso=meso)  # what the weights hold
-        # Time-dependent link times (`set_time_dependent`): none until set.
-        self._td_times = np.zeros((n, 0))
+        # Time-dependent link times (`set_time_dependent`): none until set. The searches
+        # read them by bin, one bin's links side by side (`_td_by_bin[k, link]`): links
+        # settled one after another are mostly reached in the same bin.
+        self._td_by_bin = np.zeros((0, n))
         self._td_t0_s = 0.0
         self._td_bin_s = 1.0
         self.set_speeds(speeds_mps)
@@ -114,7 +116,7 @@ class TravelTimeOracle:
         first and last bins holding on beyond. Turn delays are not counted there; every
         other query keeps the static weights. None goes back to static searches."""
         if times_s is None:
-            self._td_times = np.zeros((self.n_links, 0))
+            self._td_by_bin = np.zeros((0, self.n_links))
             return
         times = np.ascontiguousarray(times_s, dtype=np.float64)
         if (times.ndim != 2 or times.shape[0] != self.n_links or times.shape[1] == 0
@@ -122,12 +124,13 @@ class TravelTimeOracle:
             raise ValueError(f"expected ({self.n_links}, n_bins) finite non-negative link times")
         if not bin_s > 0:
             raise ValueError("bin_s must be > 0")
-        self._td_times, self._td_t0_s, self._td_bin_s = times, float(t0_s), float(bin_s)
+        self._td_by_bin = np.ascontiguousarray(times.T)
+        self._td_t0_s, self._td_bin_s = float(t0_s), float(bin_s)
 
     @property
     def time_dependent(self) -> bool:
         """Whether deadline searches and timed paths take links at the time reached."""
-        return self._td_times.shape[1] > 0
+        return self._td_by_bin.shape[0] > 0
 
     def arcs_from(self, link: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """The links after `link` and the weights of the arcs to them."""
@@ -217,7 +220,7 @@ class TravelTimeOracle:
         m = self._reverse
         limits = np.ascontiguousarray(limits)
         timed = t_now_s is not None and self.time_dependent
-        times = self._td_times if timed else np.zeros((self.n_links, 0))
+        by_bin = self._td_by_bin if timed else np.zeros((0, self.n_links))
         deadlines = limits + (float(t_now_s) if t_now_s is not None else 0.0)
         if out is None:
             out = np.empty((idx.size, self.n_links))
@@ -232,7 +235,7 @@ class TravelTimeOracle:
                 or np.unique(rows_arr).size != rows_arr.size):  # fmt: skip
             raise ValueError("out needs n_links float columns, and rows one distinct row "
                              "of it per target")  # fmt: skip
-        _bounded_searches(m.indptr, m.indices, m.data, times, self._td_t0_s, self._td_bin_s,
+        _bounded_searches(m.indptr, m.indices, m.data, by_bin, self._td_t0_s, self._td_bin_s,
                           idx, limits, deadlines, ptr, flat, within, early, out,
                           rows_arr)  # fmt: skip
         return out
@@ -271,9 +274,9 @@ class TravelTimeOracle:
         """`path` and the time it reaches the end of `target` (from `depart_s`, or 0)."""
         m = self._forward
         timed = depart_s is not None and self.time_dependent
-        times = self._td_times if timed else np.zeros((self.n_links, 0))
+        by_bin = self._td_by_bin if timed else np.zeros((0, self.n_links))
         start = float(depart_s) if depart_s is not None else 0.0
-        arrive, out = path_search(m.indptr, m.indices, m.data, times, self._td_t0_s,
+        arrive, out = path_search(m.indptr, m.indices, m.data, by_bin, self._td_t0_s,
                                    self._td_bin_s, int(source), int(target), start)  # fmt: skip
         return [int(x) for x in out], float(arrive)
 
@@ -447,10 +450,17 @@ def _floor_div(x: float, y: float) -> int:
 
 
 @njit(cache=True)
-def binned_time_s(times: FloatArray, t0: float, bin_s: float, link: int, t: float) -> float:
-    """The time on `link` of a vehicle entering at `t` (`set_time_dependent`'s bins)."""
-    k = min(max(_floor_div(t - t0, bin_s), 0), times.shape[1] - 1)
-    return times[link, k]
+def binned_time_s(by_bin: FloatArray, t0: float, bin_s: float, link: int, t: float) -> float:
+    """The time on `link` of a vehicle entering at `t`: `by_bin[k, link]` is the time of
+    one entering in bin k, [t0 + k bin_s, t0 + (k + 1) bin_s), the first and last bins
+    holding on beyond (`set_time_dependent`'s bins, transposed)."""
+    return by_bin[_bin_of(by_bin, t0, bin_s, t), link]
+
+
+@njit(cache=True, inline="always")
+def _bin_of(by_bin: FloatArray, t0: float, bin_s: float, t: float) -> int:
+    """The bin of `binned_time_s` that time `t` falls in."""
+    return min(max(_floor_div(t - t0, bin_s), 0), by_bin.shape[0] - 1)
 
 
 # How far before a bin's end a capped entry falls (`_latest_entry_s`): far below what
@@ -459,14 +469,14 @@ _BIN_EDGE_S = 1e-6
 
 
 @njit(cache=True)
-def _latest_entry_s(times: FloatArray, t0: float, bin_s: float, link: int,
+def _latest_entry_s(by_bin: FloatArray, t0: float, bin_s: float, link: int,
                     leave_by: float) -> float:  # fmt: skip
     """The latest time one may enter `link` and leave it by `leave_by` (binned times:
     the latest bin whose time still fits, capped just before that bin's end)."""
-    last = times.shape[1] - 1
-    k = min(max(_floor_div(leave_by - t0, bin_s), 0), last)
+    last = by_bin.shape[0] - 1
+    k = _bin_of(by_bin, t0, bin_s, leave_by)
     while True:
-        enter = leave_by - times[link, k]
+        enter = leave_by - by_bin[k, link]
         if k == 0 or enter >= t0 + k * bin_s:
             if k == last or enter < t0 + (k + 1) * bin_s:
                 return enter
@@ -480,7 +490,7 @@ def _latest_entry_s(times: FloatArray, t0: float, bin_s: float, link: int,
 @njit(cache=True, parallel=True)
 def _bounded_searches(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
-    times: FloatArray, t0: float, bin_s: float, sources: NDArray[np.int64],
+    by_bin: FloatArray, t0: float, bin_s: float, sources: NDArray[np.int64],
     limits: NDArray[np.float64], deadlines: NDArray[np.float64], need_ptr: NDArray[np.int64],
     need: NDArray[np.int64], need_within: NDArray[np.float64], early: bool, out: FloatArray,
     out_rows: NDArray[np.int64],
@@ -488,8 +498,8 @@ def _bounded_searches(
     """One Dijkstra per source on the CSR graph into row `out_rows[k]` of `out`, not
     beyond its limit (inf there); with `early`, each stops once its
     `need[need_ptr[k]:need_ptr[k + 1]]` nodes are settled, or are farther than their
-    `need_within` (no need to settle them). With binned `times` (a
-    reverse graph), the links are timed to reach the source by its deadline
+    `need_within` (no need to settle them). With binned times `by_bin` (a
+    reverse graph; `binned_time_s`), the links are timed to reach the source by its deadline
     (`TravelTimeOracle.to_links_within`) instead of by `data`, where that deadline is
     finite. The searches are independent, so they run on all cores, each with its own
     heap."""
@@ -497,18 +507,18 @@ def _bounded_searches(
         row = out[out_rows[k]]
         row[:] = np.inf
         lo, hi = need_ptr[k], need_ptr[k + 1]
-        _bounded_search(indptr, indices, data, times, t0, bin_s, sources[k], limits[k],
+        _bounded_search(indptr, indices, data, by_bin, t0, bin_s, sources[k], limits[k],
                         deadlines[k], need[lo:hi], need_within[lo:hi], early, row)  # fmt: skip
 
 
 @njit(cache=True)
 def _bounded_search(
     indptr: NDArray[np.int32], indices: NDArray[np.int32], data: NDArray[np.float64],
-    times: FloatArray, t0: float, bin_s: float, source: int, limit: float, deadline: float,
+    by_bin: FloatArray, t0: float, bin_s: float, source: int, limit: float, deadline: float,
     need: NDArray[np.int64], need_within: NDArray[np.float64], early: bool, dist: FloatArray,
 ) -> None:  # fmt: skip
     """One search of `_bounded_searches` into `dist` (all inf on entry)."""
-    timed = times.shape[1] > 0
+    timed = by_bin.shape[0] > 0 and deadline < np.inf
     via = 0.0
     n = indptr.size - 1
     heap_d = np.empty(data.size + 1, np.float64)  # lazy deletion: at most one entry per arc
@@ -543,11 +553,11 @@ def _bounded_search(
             if within[u] >= 0.0:
                 within[u] = -1.0
                 left -= 1
-        if timed and deadline < np.inf:  # arcs into u cost u's time, left on time
-            via = deadline - _latest_entry_s(times, t0, bin_s, u, deadline - d)
+        if timed:  # arcs into u cost u's time, left on time
+            via = deadline - _latest_entry_s(by_bin, t0, bin_s, u, deadline - d)
         for e in range(indptr[u], indptr[u + 1]):
             v = indices[e]
-            nd = via if timed and deadline < np.inf else d + data[e]
+            nd = via if timed else d + data[e]
             if nd < dist[v] and nd <= limit:
                 dist[v] = nd
                 size = heap4_push(heap_d, heap_v, size, nd, v)
@@ -556,15 +566,16 @@ def _bounded_search(
 @njit(cache=True)
 def path_search(
     indptr: NDArray[np.int64] | NDArray[np.int32], indices: NDArray[np.int64] | NDArray[np.int32],
-    data: NDArray[np.float64], times: FloatArray, t0: float, bin_s: float, source: int,
+    data: NDArray[np.float64], by_bin: FloatArray, t0: float, bin_s: float, source: int,
     target: int, start: float,
 ) -> tuple[float, NDArray[np.int64]]:  # fmt: skip
     """Dijkstra from the end of `source` at `start` until `target` is settled; the
     arrival at the end of `target` and the path's nodes in order (inf and empty if
-    unreachable). With binned `times`, each link takes its time when entered (a
-    label-setting search: exact where the times are FIFO), else the arc's `data`."""
+    unreachable). With binned times `by_bin` (`binned_time_s`), each link takes its time
+    when entered (a label-setting search: exact where the times are FIFO), else the
+    arc's `data`."""
     n = indptr.size - 1
-    timed = times.shape[1] > 0
+    timed = by_bin.shape[0] > 0
     dist = np.full(n, np.inf)
     pred = np.full(n, -1, np.int64)
     heap_d = np.empty(indices.size + 1, np.float64)
@@ -572,6 +583,7 @@ def path_search(
     dist[source] = start
     heap_d[0], heap_v[0] = start, source
     size = 1
+    k = 0
     found = source == target
     while size and not found:
         d, u, size = heap_pop(heap_d, heap_v, size)
@@ -580,9 +592,11 @@ def path_search(
         if u == target:
             found = True
             break
+        if timed:  # every link entered from u is entered at d: one bin for them all
+            k = _bin_of(by_bin, t0, bin_s, d)
         for e in range(indptr[u], indptr[u + 1]):
             v = indices[e]
-            nd = d + (binned_time_s(times, t0, bin_s, v, d) if timed else data[e])
+            nd = d + (by_bin[k, v] if timed else data[e])
             if nd < dist[v]:
                 dist[v] = nd
                 pred[v] = u

@@ -87,12 +87,12 @@ def direct_times_s(
 
     origins = np.asarray(origins, np.int64)
     out = np.empty(origins.size)
-    times = np.ascontiguousarray(profile.times_s)
+    by_bin = np.ascontiguousarray(profile.times_s.T)
     t0, bin_s, none = profile.t0_s, profile.bin_s, np.zeros(0)
     for k in range(origins.size):
         o, t = int(origins[k]), float(t_request_s[k])
-        leave_s = t + binned_time_s(times, t0, bin_s, o, t)  # the origin link is ridden too
-        arrive_s, _ = path_search(graph.indptr, graph.indices, none, times, t0, bin_s,
+        leave_s = t + binned_time_s(by_bin, t0, bin_s, o, t)  # the origin link is ridden too
+        arrive_s, _ = path_search(graph.indptr, graph.indices, none, by_bin, t0, bin_s,
                                    o, int(destinations[k]), leave_s)  # fmt: skip
         out[k] = arrive_s - t
     return out
