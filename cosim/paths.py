@@ -19,7 +19,8 @@ from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit, prange
+from numba import njit, prange, uint64
+from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import dijkstra
 from tqdm import tqdm
@@ -173,7 +174,7 @@ class TravelTimeOracle:
         out: FloatArray | None = None, rows: ArrayLike | None = None,
         needed_within_s: Sequence[ArrayLike] | None = None,
     ) -> FloatArray:  # fmt: skip
-        """Like `to_links`, with a limit per target (a compiled Dijkstra, 4-ary heap).
+        """Like `to_links`, with a limit per target (a compiled Dijkstra, radix heap).
 
         With `out` (an (m, n_links) table) and `rows` (a distinct row index per target),
         each target's times are written into its row of `out`, which is returned: a
@@ -390,49 +391,23 @@ def heap_push(
     return size + 1
 
 
-# The deadline searches keep a 4-ary heap: half as deep as a binary one, and its four
-# children sit side by side. On the default run's searches into the stops of vehicles
-# with passengers, it took 153 us a search against 190 us for the binary heap (both
-# cores). `path_search` keeps the binary heap: a tie broken otherwise may change a path.
-@njit(cache=True, inline="always")
-def heap4_pop(
-    heap_d: NDArray[np.float64], heap_v: NDArray[np.int64], size: int
-) -> tuple[float, int, int]:
-    """`heap_pop` on a 4-ary heap (the children of i are 4i + 1 .. 4i + 4)."""
-    d, u = heap_d[0], heap_v[0]
-    size -= 1
-    last_d, last_v = heap_d[size], heap_v[size]
-    i = 0
-    while True:
-        c = 4 * i + 1
-        if c >= size:
-            break
-        best, best_d = c, heap_d[c]
-        for j in range(c + 1, min(c + 4, size)):
-            if heap_d[j] < best_d:
-                best, best_d = j, heap_d[j]
-        if best_d >= last_d:
-            break
-        heap_d[i], heap_v[i] = best_d, heap_v[best]
-        i = best
-    heap_d[i], heap_v[i] = last_d, last_v
-    return d, u, size
+# The deadline searches take links off a radix heap (Ahuja, Mehlhorn, Orlin and Tarjan
+# 1990): Dijkstra's keys never fall below the last one taken, and a non-negative
+# float's bits, read as an unsigned integer, order as the float does. An entry sits in
+# bucket b when its key and the last key taken first differ in bit b - 1 (bucket 0:
+# equal), so a key moves down at most 64 times, and most are taken before they move
+# at all. Replayed on 11,365 searches of a default run, the deadline searches took
+# 0.85 s against 0.94 s with the 4-ary heap (fastest of six passes, both cores), with the
+# same rows wherever a row is exact. Links at equal times may be taken in another order,
+# which `path_search`'s paths would feel: it keeps the binary heap.
+_RADIX_BUCKETS = 65
 
 
 @njit(cache=True, inline="always")
-def heap4_push(
-    heap_d: NDArray[np.float64], heap_v: NDArray[np.int64], size: int, d: float, v: int
-) -> int:
-    """`heap_push` on a 4-ary heap."""
-    i = size
-    while i > 0:
-        parent = (i - 1) // 4
-        if heap_d[parent] <= d:
-            break
-        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
-        i = parent
-    heap_d[i], heap_v[i] = d, v
-    return size + 1
+def _radix_bucket(key: np.uint64, last: np.uint64) -> int:
+    """The radix heap's bucket of `key` when the last key taken is `last`."""
+    x = key ^ last
+    return 0 if x == 0 else 64 - int(leading_zeros(x))  # type: ignore[call-arg]
 
 
 @njit(cache=True, inline="always")
@@ -521,15 +496,27 @@ def _bounded_search(
     timed = by_bin.shape[0] > 0 and deadline < np.inf
     via = 0.0
     n = indptr.size - 1
-    heap_d = np.empty(data.size + 1, np.float64)  # lazy deletion: at most one entry per arc
-    heap_v = np.empty(data.size + 1, np.int64)
+    # The radix heap: entry e holds link link_of[e] at time time_of[e] (its bits key_of[e])
+    # and is followed in its bucket by after[e] (-1: last). Lazy deletion: at most one
+    # entry per arc, plus the source, so entries are never reused.
+    slots = data.size + 1
+    key_of = np.empty(slots, np.uint64)
+    time_of = np.empty(slots, np.float64)
+    link_of = np.empty(slots, np.int64)
+    after = np.empty(slots, np.int64)
+    first = np.full(_RADIX_BUCKETS, -1, np.int64)  # per bucket, its first entry
+    filled = uint64(0)  # bit b - 1 set: bucket b (>= 1) holds entries
+    bits = np.zeros(1, np.float64)  # a time, to read its bits through `bits_u`
+    bits_u = bits.view(np.uint64)
+    last = uint64(0)  # the key taken last (the source's, 0.0, to begin with)
     # Per node, how far it is needed (-1: not, or settled); a node listed twice keeps the
     # larger time. `by_within` lists them nearest time first: once the search is past a
     # node's time, it need not wait for that node.
     within = np.full(n if early else 0, -1.0)
     dist[source] = 0.0
-    heap_d[0], heap_v[0] = 0.0, source
-    size = 1
+    key_of[0], time_of[0], link_of[0], after[0] = last, 0.0, source, -1
+    first[0] = 0
+    used = size = 1
     left = 0
     if early:
         for i in range(need.size):
@@ -540,7 +527,27 @@ def _bounded_search(
     by_within = np.argsort(need_within) if early else np.zeros(0, np.int64)
     passed = 0
     while size and (left > 0 or not early):
-        d, u, size = heap4_pop(heap_d, heap_v, size)
+        if first[0] < 0:  # none at the last key: spread the lowest bucket's entries down
+            b = int(trailing_zeros(filled)) + 1  # type: ignore[call-arg]
+            filled &= ~(uint64(1) << uint64(b - 1))
+            e = first[b]
+            first[b] = -1
+            last = key_of[e]
+            f = after[e]
+            while f >= 0:
+                last = min(last, key_of[f])
+                f = after[f]
+            while e >= 0:  # each lands in a lower bucket, the smallest in bucket 0
+                f = after[e]
+                c = _radix_bucket(key_of[e], last)
+                after[e], first[c] = first[c], e
+                if c > 0:
+                    filled |= uint64(1) << uint64(c - 1)
+                e = f
+        e = first[0]
+        first[0] = after[e]
+        size -= 1
+        d, u = time_of[e], link_of[e]
         if d > dist[u]:
             continue
         if early:
@@ -555,12 +562,21 @@ def _bounded_search(
                 left -= 1
         if timed:  # arcs into u cost u's time, left on time
             via = deadline - _latest_entry_s(by_bin, t0, bin_s, u, deadline - d)
-        for e in range(indptr[u], indptr[u + 1]):
-            v = indices[e]
-            nd = via if timed else d + data[e]
+        for a in range(indptr[u], indptr[u + 1]):
+            v = indices[a]
+            nd = via if timed else d + data[a]
             if nd < dist[v] and nd <= limit:
                 dist[v] = nd
-                size = heap4_push(heap_d, heap_v, size, nd, v)
+                # Keyed no lower than d, the key taken: a key below it would break the
+                # heap, and `via` rounded may fall a hair below d on a link of no time.
+                bits[0] = max(nd, d)
+                c = _radix_bucket(bits_u[0], last)
+                key_of[used], time_of[used], link_of[used] = bits_u[0], nd, v
+                after[used], first[c] = first[c], used
+                if c > 0:
+                    filled |= uint64(1) << uint64(c - 1)
+                used += 1
+                size += 1
 
 
 @njit(cache=True)

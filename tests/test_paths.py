@@ -175,27 +175,58 @@ def test_compiled_bounded_searches_match_scipy(style_graph) -> None:
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_both_heaps_pop_in_sorted_order(seed: int) -> None:
+def test_the_heap_pops_in_sorted_order(seed: int) -> None:
     """Pushes and pops interleaved at random, with repeated keys: every pop is the
     smallest key left, with a value pushed with that key (a list of the pairs kept
-    beside the heap says which), on the binary and on the 4-ary heap."""
-    from cosim.paths import heap4_pop, heap4_push, heap_pop, heap_push
+    beside the heap says which)."""
+    from cosim.paths import heap_pop, heap_push
 
     rng = np.random.default_rng(seed)
-    for pop, push in ((heap_pop, heap_push), (heap4_pop, heap4_push)):
-        heap_d, heap_v = np.empty(2000), np.empty(2000, np.int64)
-        size, left = 0, []
-        for step in range(3000):
-            if size < heap_d.size and (not left or rng.random() < 0.55):
-                key = float(rng.integers(0, 200)) / 4
-                size = push(heap_d, heap_v, size, key, step)
-                left.append((key, step))
-            else:
-                d, v, size = pop(heap_d, heap_v, size)
-                # The smallest key, with a value pushed with it (ties pop in any order).
-                assert d == min(left)[0]
-                left.remove((d, v))
-        assert size == len(left)
+    heap_d, heap_v = np.empty(2000), np.empty(2000, np.int64)
+    size, left = 0, []
+    for step in range(3000):
+        if size < heap_d.size and (not left or rng.random() < 0.55):
+            key = float(rng.integers(0, 200)) / 4
+            size = heap_push(heap_d, heap_v, size, key, step)
+            left.append((key, step))
+        else:
+            d, v, size = heap_pop(heap_d, heap_v, size)
+            # The smallest key, with a value pushed with it (ties pop in any order).
+            assert d == min(left)[0]
+            left.remove((d, v))
+    assert size == len(left)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_deadline_searches_match_networkx_on_ties(seed: int) -> None:
+    """The deadline searches' radix heap, where many links share a time, some take no
+    time, and times span many powers of two: the exact times within each limit, and
+    every needed source's time when a search may stop early."""
+    rng = np.random.default_rng(seed)
+    n = 300
+    arcs = np.unique(rng.integers(0, n, (1200, 2)), axis=0)
+    arcs = arcs[arcs[:, 0] != arcs[:, 1]]
+    graph = LinkGraph.from_arcs(arcs, length_m=np.ones(n), speed_limit_mps=np.ones(n))
+    times = rng.choice([0.0, 1.0, 2.0, 3.0, 0.5, 1e-300, 1e6, 2.0**40], n,
+                       p=[0.1, 0.3, 0.2, 0.2, 0.1, 0.04, 0.03, 0.03])  # fmt: skip
+    oracle = TravelTimeOracle(graph)
+    oracle.set_link_times(times)
+    g = nx.DiGraph()
+    g.add_nodes_from(range(n))
+    for a, b in zip(graph.tails, graph.indices, strict=True):
+        g.add_edge(int(b), int(a), weight=float(times[b]))  # reversed: searches into targets
+    targets = rng.choice(n, 8, replace=False)
+    limits = rng.choice([0.0, 1.0, 2.5, 7.0, 12.0, np.inf], targets.size)
+    needed = [rng.choice(n, 5) for _ in targets]
+    full = oracle.to_links_within(targets, limits)
+    early = oracle.to_links_within(targets, np.inf, needed)
+    for k, t in enumerate(targets.tolist()):
+        exact = np.full(n, np.inf)
+        for link, value in nx.single_source_dijkstra_path_length(g, t).items():
+            exact[link] = value
+        np.testing.assert_allclose(full[k], np.where(exact <= limits[k], exact, np.inf),
+                                   rtol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(early[k][needed[k]], exact[needed[k]], rtol=1e-12)
 
 
 @pytest.mark.parametrize("timed", [False, True])
