@@ -50,6 +50,7 @@ would be.
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import math
 import time
@@ -235,6 +236,10 @@ class EpochLoop:
         self.recorder = TraversalRecorder(self.link_index, {t: i for i, t in enumerate(taxi_ids)},
                                           fleet_stops_known=not spec.builtin)  # fmt: skip
         kernel.recorder = self.recorder
+        if policy is not None:
+            # numba loads the dispatcher's compiled kernels from its cache while SUMO loads
+            # (on the other core), before an epoch counts the trip budget (`warm_up`).
+            kernel.meanwhile = functools.partial(self._warm_up, begin)
         self._recent = Traversals.empty()  # exits within the link-time window
         self.window_s = max(LINK_TIME_WINDOW_S, 2 * disp.epoch_s)
         # Epochs run to the end of the request window, then on through the drain while
@@ -262,7 +267,6 @@ class EpochLoop:
             pending = self.ledger.in_state(State.FUTURE)
             next_person = 0
             k, t_end = 0, begin
-            warmed = False  # whether the dispatcher's kernels are compiled (`warm_up`)
             while True:
                 k += 1
                 if self.stop():
@@ -317,9 +321,6 @@ class EpochLoop:
                 self._phase(t_end, k, "snapshot")  # the oracle phase is done within the read
                 snapshot = self._snapshot(taxis, t_end)
                 self._phase(t_end, k, "policy")
-                if not warmed:
-                    warm_up(self.plan_oracle, cfg.dispatch, t_s=t_end)
-                    warmed = True
                 result = policy(snapshot)
                 rec = result.record
                 self._phase(t_end, k, "apply")
@@ -402,6 +403,12 @@ class EpochLoop:
                  else forecast_profile(live_s, self.profile, t_s))  # fmt: skip
         self.plan_oracle.set_time_dependent(ahead.times_s, t0_s=ahead.t0_s, bin_s=ahead.bin_s)
         self.plan_oracle.set_link_times(ahead.at(t_s + LOOKAHEAD_S))
+
+    def _warm_up(self, t_s: float) -> None:
+        """Compile (or load from numba's cache) the kernels the epochs run: the
+        dispatcher's (`warm_up`) and the planned routes' (`TravelTimeOracle.timed_path`)."""
+        warm_up(self.plan_oracle, self.config.dispatch, t_s=t_s)
+        self.plan_oracle.timed_path(0, self.plan_oracle.n_links - 1, depart_s=t_s)
 
     def _policy(self, demand: Any, spec: PolicySpec) -> Any:
         from cosim.demand.od import training_q

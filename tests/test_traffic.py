@@ -353,3 +353,44 @@ def test_meso_link_times_match_what_sumo_meso_realizes(style_graph, tmp_path: Pa
         plain_ratio.append(realized[vid] / (length / speed).sum())
     assert 0.98 <= np.median(meso_ratio) <= 1.05
     assert np.median(plain_ratio) > 1.08  # what the plain model would miss
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_work_meanwhile_runs_while_sumo_loads(style_graph, compiled: bool,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """`meanwhile` runs on another thread while the compiled module starts SUMO (or,
+    without it, after SUMO has started on this one); its error comes back with SUMO
+    stopped, and SUMO's own refusal to start is the kernel's one-line error."""
+    import threading
+
+    from cosim.errors import CosimError
+
+    if compiled and native.load() is None:
+        pytest.skip("no C++ compiler or headers here")
+    monkeypatch.setattr(SumoKernel, "native_reads", compiled)
+    kernel = SumoKernel(NET, style_graph.link_ids, begin_s=0.0, end_s=10.0)
+    seen: list[tuple[bool, bool]] = []
+    # Where the work runs, and whether the kernel counted SUMO as started by then.
+    kernel.meanwhile = lambda: seen.append(
+        (threading.current_thread() is threading.main_thread(), kernel.running)
+    )
+    with kernel:
+        assert kernel.running and kernel.meanwhile is None
+    assert seen == [(not compiled, not compiled)]
+
+    def fails() -> None:
+        raise KeyError("meanwhile")
+
+    kernel = SumoKernel(NET, style_graph.link_ids, begin_s=0.0, end_s=10.0)
+    kernel.meanwhile = fails
+    with pytest.raises(KeyError, match="meanwhile"):
+        kernel.start()
+    assert not kernel.running and SumoKernel._active is None
+    with SumoKernel(NET, style_graph.link_ids, begin_s=0.0, end_s=10.0):
+        pass  # and SUMO starts again after it
+
+    bad = SumoKernel(Path("no/such.net.xml"), style_graph.link_ids, begin_s=0.0, end_s=10.0)
+    bad.meanwhile = lambda: None
+    with pytest.raises(CosimError, match="SUMO refused to start"):  # SUMO says why on stderr
+        bad.start()
+    assert not bad.running and SumoKernel._active is None

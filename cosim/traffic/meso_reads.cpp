@@ -15,6 +15,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <libsumo/Simulation.h>
 #include <libsumo/Vehicle.h>
 
 #include <algorithm>
@@ -596,6 +597,47 @@ PyObject* counts(PyObject*, PyObject*) {
                          S->event_reads, "polled", polled);
 }
 
+// ------------------------------------------------------------------ starting SUMO
+
+// `libsumo.start(cmd)`, without holding the interpreter's lock while SUMO loads its
+// network and first routes: the interpreter's other threads run on meanwhile. SUMO's
+// errors are raised as `error` (libsumo.TraCIException, as libsumo raises them).
+PyObject* start(PyObject*, PyObject* args) {
+    PyObject *cmd, *error;
+    if (!PyArg_ParseTuple(args, "OO", &cmd, &error)) return nullptr;
+    PyObject* fast = PySequence_Fast(cmd, "start: a list of str");
+    if (fast == nullptr) return nullptr;
+    std::vector<Str> argv;
+    for (Py_ssize_t k = 0; k < PySequence_Fast_GET_SIZE(fast); ++k) {
+        Py_ssize_t n = 0;
+        const char* c = PyUnicode_AsUTF8AndSize(PySequence_Fast_GET_ITEM(fast, k), &n);
+        if (c == nullptr) {
+            Py_DECREF(fast);
+            return nullptr;
+        }
+        argv.emplace_back(c, static_cast<size_t>(n));
+    }
+    Py_DECREF(fast);
+    Str why;
+    bool refused = false, failed = false;
+    Py_BEGIN_ALLOW_THREADS
+    try {
+        libsumo::Simulation::start(argv);
+    } catch (const libsumo::TraCIException& e) {
+        refused = true;
+        why = e.what();
+    } catch (const std::exception& e) {
+        failed = true;
+        why = e.what();
+    }
+    Py_END_ALLOW_THREADS
+    if (refused || failed) {
+        PyErr_SetString(refused ? error : PyExc_RuntimeError, why.c_str());
+        return nullptr;
+    }
+    Py_RETURN_NONE;
+}
+
 // ------------------------------------------------- per-epoch reads, with no state
 
 PyObject* str_of(const Str& s) {
@@ -697,6 +739,8 @@ PyMethodDef methods[] = {
     {"rerouted", rerouted, METH_VARARGS, "rerouted(taxi, once): read it every step again"},
     {"removed", removed, METH_VARARGS, "removed(vehicle): those queued behind it move on"},
     {"counts", counts, METH_NOARGS, "counts() -> the reads so far"},
+    {"start", start, METH_VARARGS,
+     "start(cmd, error): libsumo.start(cmd), the interpreter free meanwhile"},
     {"taxis", taxis, METH_VARARGS,
      "taxis(names) -> [(name, road, lane_pos, persons, odometer)] of those present"},
     {"next_edges", next_edges, METH_VARARGS, "next_edges(names) -> each one's next edge"},

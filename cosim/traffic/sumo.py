@@ -24,6 +24,7 @@ import contextlib
 import functools
 import math
 import re
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -267,6 +268,8 @@ class SumoKernel:
         self._present = set()
         self.fleet: set[str] = set()  # taxis added and not yet seen leaving
         self.recorder: TraversalRecorder | None = None  # given every vehicle's link each step
+        # Work that needs no SUMO, run while SUMO loads (`start`).
+        self.meanwhile: Callable[[], None] | None = None
         self.reservation_of: dict[str, str] = {}  # person -> reservation id, once seen
         self._person_of: dict[str, str] = {}  # reservation id -> person
         self.taxi_of: dict[str, str] = {}  # person -> the taxi last dispatched to it
@@ -314,17 +317,47 @@ class SumoKernel:
         return list(self._cmd)
 
     def start(self) -> SumoKernel:
+        """Start SUMO, and run `meanwhile` (if set) as it loads: on another thread where
+        the compiled module can start SUMO without holding the interpreter's lock (so on
+        the other core), else after SUMO has started. Its error, if any, is raised
+        with SUMO stopped again."""
         if SumoKernel._active is not None:
             raise RuntimeError("a SUMO kernel is already running in this process")
+        meanwhile, self.meanwhile = self.meanwhile, None
+        compiled = native.load() if meanwhile is not None and self.native_reads else None
+        failed: list[BaseException] = []
+        worker = None
+        if meanwhile is not None and compiled is not None:
+            def run() -> None:
+                try:
+                    meanwhile()
+                except BaseException as exc:  # re-raised on the caller's thread
+                    failed.append(exc)
+
+            worker = threading.Thread(target=run, name="cosim-meanwhile")
+            worker.start()
         started = time.perf_counter()
         try:
-            libsumo.start(self._cmd)
+            if compiled is not None:
+                compiled.start(self._cmd, libsumo.TraCIException)
+            else:
+                libsumo.start(self._cmd)
         except libsumo.TraCIException as exc:
             raise CosimError(f"SUMO refused to start: {exc}") from exc
         finally:
             self.stats.sumo_wall_s += time.perf_counter() - started
+            if worker is not None:
+                worker.join()
         SumoKernel._active = self
         self._started = True
+        try:
+            if failed:
+                raise failed[0]
+            if meanwhile is not None and worker is None:
+                meanwhile()
+        except BaseException:
+            self.close()  # `with` calls no __exit__ when __enter__ raises
+            raise
         # The meso segment length SUMO was given (the caller may set it).
         if self._meso:
             self._segment_len_m = float(libsumo.simulation.getOption("meso-edgelength"))
