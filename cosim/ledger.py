@@ -78,6 +78,11 @@ class Ledger:
 
     def __init__(self, events: Iterable[Event] = ()) -> None:
         self.records: dict[str, Record] = {}
+        # The records in the order they became known, and per state its records' places
+        # there: `in_state` lists a state without a pass over every request (the loop
+        # asks a dozen times an epoch, of thousands of requests).
+        self._known: list[Record] = []
+        self._in: dict[State, dict[str, int]] = {state: {} for state in State}
         for event in events:
             self.apply(event)
 
@@ -88,14 +93,16 @@ class Ledger:
         return request in self.records
 
     def in_state(self, *states: State) -> list[Record]:
-        return [r for r in self.records.values() if r.state in states]
+        """The records in any of `states`, in the order they became known."""
+        places = sorted(p for state in dict.fromkeys(states) for p in self._in[state].values())
+        known = self._known
+        return [known[p] for p in places]
 
     def committed_to(self) -> dict[str, list[Record]]:
         """vehicle -> its committed requests."""
         out: dict[str, list[Record]] = {}
-        for r in self.records.values():
-            if r.state is S.COMMITTED:
-                out.setdefault(r.vehicle, []).append(r)
+        for r in self.in_state(S.COMMITTED):
+            out.setdefault(r.vehicle, []).append(r)
         return out
 
     def _move(self, r: Record, to: State, event: Event) -> None:
@@ -104,6 +111,7 @@ class Ledger:
                 f"request {r.id}: {r.state} -> {to} is not allowed (event {event.kind} "
                 f"at t={event.t})"
             )
+        self._in[to][r.id] = self._in[r.state].pop(r.id)
         r.state = to
 
     def apply(self, event: Event) -> None:
@@ -111,10 +119,11 @@ class Ledger:
         if isinstance(event, Known):
             if event.request in self.records:
                 raise LedgerError(f"request {event.request} made known twice")
-            self.records[event.request] = Record(
-                event.request, event.t_request, event.origin, event.destination,
-                person=event.request,
-            )  # fmt: skip
+            record = Record(event.request, event.t_request, event.origin, event.destination,
+                            person=event.request)  # fmt: skip
+            self.records[event.request] = record
+            self._in[record.state][record.id] = len(self._known)
+            self._known.append(record)
             return
         request = getattr(event, "request", None)
         if isinstance(event, Dispatched):

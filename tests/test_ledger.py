@@ -137,3 +137,48 @@ def test_every_request_gets_one_status_whatever_the_run_became() -> None:
     rides = {"r1": (41.0, 161.0, "t0")}  # SUMO's own record wins for finished rides
     served = outcomes(run.ledger, rides=rides)[0]
     assert (served.t_pickup, served.t_dropoff) == (41.0, 161.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_listing_by_state_is_a_pass_over_every_record(seed: int) -> None:
+    """Requests moved at random along the allowed transitions, some of them refused
+    (illegal): each state's listing, and any mix of states, is the records in those
+    states in the order they became known, as a pass over all of them finds them."""
+    import contextlib
+    import itertools
+
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    ledger = Ledger()
+
+    def step(rid: str, to: State) -> object:
+        back = ledger[rid].state is State.COMMITTED  # to the pool again
+        return {
+            State.WAITING: Released(1.0, rid, "x") if back else Joined(1.0, rid, 1.0, 1.0, 1.0),
+            State.COMMITTED: Dispatched(1.0, f"t{rng.integers(3)}", [rid], [rid], [1.0]),
+            State.ONBOARD: PickedUp(1.0, rid, "t0", 0.0),
+            State.SERVED: DroppedOff(1.0, rid, "t0", 0.0),
+            State.REJECTED: Rejected(1.0, rid, "x"),
+        }[to]
+
+    ids: list[str] = []
+    for k in range(600):
+        if k < 30 or rng.random() < 0.2:
+            ids.append(f"r{k}")
+            ledger.apply(known(ids[-1]))
+            continue
+        rid = ids[rng.integers(len(ids))]
+        to = State(rng.choice([s.value for s in State if s is not State.FUTURE]))
+        with contextlib.suppress(LedgerError):  # an illegal move changes nothing
+            ledger.apply(step(rid, to))
+        everyone = list(ledger.records.values())
+        for n in (1, 2, 3):
+            for states in itertools.combinations(State, n):
+                assert ledger.in_state(*states) == [r for r in everyone if r.state in states]
+        committed: dict[str, list] = {}
+        for r in everyone:
+            if r.state is State.COMMITTED:
+                committed.setdefault(r.vehicle, []).append(r)
+        assert ledger.committed_to() == committed
+    assert len({r.state for r in ledger.records.values()}) == len(State)
