@@ -25,9 +25,9 @@ announced by a `phase` event, so a crash names the last one):
    (`cosim.forecast`);
 6. **snapshot**: vehicles with their passengers and committed requests, and
    the pool;
-7. **policy**: plans, rejections and the epoch record (before the first, the
+7. **policy**: plans, rejections and the epoch record (while SUMO starts, the
    dispatcher runs once on a small synthetic snapshot, so that compiling its
-   kernels does not eat into that epoch's wall-clock trip budget);
+   kernels does not eat into the first epoch's wall-clock trip budget);
 8. **apply**: each plan with new pickups goes to SUMO (`dispatchTaxi`) unless a
    guard finds it unsafe, and the taxi is set on the planner's route through
    its stops (`dispatch.follow_plan`); a refusal is a fault and its requests

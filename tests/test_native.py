@@ -66,3 +66,5 @@ def test_the_module_checks_its_calls() -> None:
         module.taxis(3)
     with pytest.raises(TypeError):
         module.next_edges([None])
+    with pytest.raises(TypeError):
+        module.stop_is_behind(1, "e", 0.0, KeyError)

@@ -692,6 +692,31 @@ PyObject* taxis(PyObject*, PyObject* args) {
     return out;
 }
 
+// `SumoKernel.stop_is_behind`: whether the taxi cannot reach a stop at `pos_m` on
+// `edge` on its current route (its route read here, not copied into Python). SUMO's
+// refusal (a taxi gone, say) is raised as `error`, as libsumo raises it.
+PyObject* stop_is_behind(PyObject*, PyObject* args) {
+    const char *taxi_c, *edge_c;
+    double pos_m;
+    PyObject* error;
+    if (!PyArg_ParseTuple(args, "ssdO", &taxi_c, &edge_c, &pos_m, &error)) return nullptr;
+    const Str taxi(taxi_c), edge(edge_c);
+    try {
+        const std::vector<Str> route = libsumo::Vehicle::getRoute(taxi);
+        const int index = libsumo::Vehicle::getRouteIndex(taxi);
+        for (size_t k = index >= 0 ? static_cast<size_t>(index) + 1 : 0; k < route.size(); ++k)
+            if (route[k] == edge) Py_RETURN_FALSE;
+        const bool ahead_here = edge == libsumo::Vehicle::getRoadID(taxi) &&
+                                pos_m > libsumo::Vehicle::getLanePosition(taxi);
+        return PyBool_FromLong(!ahead_here);
+    } catch (const libsumo::TraCIException& e) {
+        PyErr_SetString(error, e.what());
+    } catch (const std::exception& e) {
+        PyErr_SetString(PyExc_RuntimeError, e.what());
+    }
+    return nullptr;
+}
+
 // `SumoKernel.next_edges`: each vehicle's next edge on its route ("" at its last edge,
 // or if it is gone).
 PyObject* next_edges(PyObject*, PyObject* args) {
@@ -744,6 +769,8 @@ PyMethodDef methods[] = {
     {"taxis", taxis, METH_VARARGS,
      "taxis(names) -> [(name, road, lane_pos, persons, odometer)] of those present"},
     {"next_edges", next_edges, METH_VARARGS, "next_edges(names) -> each one's next edge"},
+    {"stop_is_behind", stop_is_behind, METH_VARARGS,
+     "stop_is_behind(taxi, edge, pos_m, error) -> SumoKernel.stop_is_behind"},
     {nullptr, nullptr, 0, nullptr},
 };
 

@@ -800,6 +800,9 @@ class SumoKernel:
     def stop_is_behind(self, taxi_id: str, stop: Stop) -> bool:
         """Whether the taxi cannot reach `stop` on its current route: the stop's edge is
         not ahead on the route, or it is the current edge and the taxi is past it."""
+        if self._native is not None:
+            return bool(self._native.stop_is_behind(taxi_id, stop.edge, stop.pos_m,
+                                                    libsumo.TraCIException))  # fmt: skip
         v = libsumo.vehicle
         route = v.getRoute(taxi_id)
         index = v.getRouteIndex(taxi_id)
