@@ -394,9 +394,9 @@ def heap_push(
 # The deadline searches take links off a radix heap (Ahuja, Mehlhorn, Orlin and Tarjan
 # 1990): Dijkstra's keys never fall below the last one taken, and a non-negative
 # float's bits, read as an unsigned integer, order as the float does. An entry sits in
-# bucket b when its key and the last key taken first differ in bit b - 1 (bucket 0:
-# equal), so a key moves down at most 64 times, and most are taken before they move
-# at all. Replayed on 11,365 searches of a default run, the deadline searches took
+# bucket b when the highest bit in which its key and the last key taken differ is bit
+# b - 1 (bucket 0: equal), so an entry moves down at most 64 times before it is taken.
+# Replayed on 11,365 searches of a default run, the deadline searches took
 # 0.85 s against 0.94 s with the 4-ary heap (fastest of six passes, both cores), with the
 # same rows wherever a row is exact. Links at equal times may be taken in another order,
 # which `path_search`'s paths would feel: it keeps the binary heap.

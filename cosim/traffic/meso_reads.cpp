@@ -11,6 +11,8 @@
 // It calls libsumo's C++ API in the libsumo Python module's own library, which the
 // build links against (cosim/traffic/native.py), so it reads the simulation that
 // `import libsumo` runs. One recording per process: libsumo holds one simulation.
+// Beside the recording: a few per-epoch reads of the kernel's (taxis, next edges,
+// whether a stop is behind a taxi), and SUMO's start without the interpreter's lock.
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>

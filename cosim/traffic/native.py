@@ -5,7 +5,9 @@ vehicle values a run, and its Python bookkeeping costs several times the reads
 themselves. `meso_reads.cpp` does the same reads and bookkeeping in C++, calling
 libsumo's C++ API in the very library that `import libsumo` loaded (the build links
 against that file, so both share its one simulation). It does not import libsumo
-itself: `cosim.traffic.sumo` stays the one module that does.
+itself: `cosim.traffic.sumo` stays the one module that does. The same module holds a
+few of the kernel's per-epoch reads, and starts SUMO without the interpreter's lock
+(`SumoKernel.start`: other threads run while SUMO loads).
 
 The build needs a C++ compiler, the interpreter's headers and the headers that the
 eclipse-sumo package ships. It runs once per source, SUMO library and interpreter,
